@@ -1,0 +1,285 @@
+//! The gamma-m QP (eq:QP, eq:QP1):
+//!
+//! ```text
+//! min 1/2 (|ubar|^2 + m |delta|^2)
+//! s.t. gamma_f(a1) + b1 (ubar + delta) <= 0        (CLF row, softened by the slack delta)
+//!      a2_i + b2_i ubar <= 0,  i = 1..N              (one CBF row per obstacle)
+//! ```
+//!
+//! With one CBF row the minimiser is Theorem 1's closed form ([`closed_form`]). With several, the
+//! closed form does not apply and [`active_set`] solves the same QP exactly by enumerating the
+//! linearly independent active sets of at most three rows (the decision variable `(ubar, delta)`
+//! lives in R^4, and the CBF rows only span the two dimensions of `ubar`, so the rows of any
+//! optimal active set contain an independent subset of at most three that carries the
+//! multipliers), checking the KKT conditions of each. The cost is strictly convex, so the KKT
+//! point, when one exists, is the unique minimiser.
+//!
+//! A row whose `b` is zero cannot be influenced by the input (paper, Remark after Prop. 2): it
+//! is either satisfied, and then inactive, or infeasible; an infeasible row is dropped and
+//! reported, because no input can change it.
+
+use scenario::MAX_OBSTACLES;
+
+/// One linear constraint `a + b . x <= 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Row {
+    pub a: f64,
+    pub b: [f64; 2],
+}
+
+/// Which constraints are active at the minimiser: the regions of Theorem 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Region {
+    /// Neither row active (`Omega^{clf-bar}_{cbf-bar}`): `ubar = 0`.
+    Unconstrained = 0,
+    /// Only the CLF row (`Omega^{clf}_{cbf-bar}`).
+    Clf = 1,
+    /// Only CBF rows (`Omega^{clf-bar}_{cbf}`).
+    Cbf = 2,
+    /// Both (`Omega^{clf}_{cbf}`).
+    ClfCbf = 3,
+}
+
+/// The minimiser and what produced it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QpSolution {
+    pub ubar: [f64; 2],
+    pub delta: [f64; 2],
+    pub region: Region,
+    /// A row with `b = 0` and `a > 0` was dropped: no input satisfies it.
+    pub infeasible_row: bool,
+    /// Index of the CBF row with the largest multiplier, if any CBF row is active.
+    pub binding_cbf: Option<usize>,
+}
+
+/// `gamma_f(s) = gamma s` for `s >= 0`, `s` otherwise (eq:QP).
+pub fn gamma_f(s: f64, gamma: f64) -> f64 {
+    if s >= 0.0 { gamma * s } else { s }
+}
+
+fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
+    a[0] * b[0] + a[1] * b[1]
+}
+
+/// Builds the solution from the multipliers `lambda_1` (CLF) and `lambda_2` (one CBF row).
+fn from_multipliers(clf: Row, l1: f64, cbf: Row, l2: f64, m: f64, infeasible_row: bool) -> QpSolution {
+    let ubar = [-l1 * clf.b[0] - l2 * cbf.b[0], -l1 * clf.b[1] - l2 * cbf.b[1]];
+    let delta = [-l1 * clf.b[0] / m, -l1 * clf.b[1] / m];
+    let region = match (l1 > 0.0, l2 > 0.0) {
+        (false, false) => Region::Unconstrained,
+        (true, false) => Region::Clf,
+        (false, true) => Region::Cbf,
+        (true, true) => Region::ClfCbf,
+    };
+    QpSolution { ubar, delta, region, infeasible_row, binding_cbf: (l2 > 0.0).then_some(0) }
+}
+
+/// Theorem 1 (eq:QPcontrol). `clf.a` is `gamma_f(a1)`; `cbf` is the one CBF row, if any.
+pub fn closed_form(clf: Row, cbf: Option<Row>, m: f64) -> QpSolution {
+    let k = 1.0 + 1.0 / m;
+    let cbf_present = cbf.is_some();
+    let cbf = cbf.unwrap_or_default();
+    let (a1, b1, a2, b2) = (clf.a, clf.b, cbf.a, cbf.b);
+    let (n1, n2, c) = (dot(b1, b1), dot(b2, b2), dot(b1, b2));
+    // Rows the input can influence; the others are satisfied or infeasible whatever we do.
+    let has1 = n1 > 0.0;
+    let has2 = cbf_present && n2 > 0.0;
+    let infeasible = (!has1 && a1 > 0.0) || (cbf_present && !has2 && a2 > 0.0);
+    let solution = |l1, l2| from_multipliers(clf, l1, cbf, l2, m, infeasible);
+
+    let clf_wants = has1 && a1 > 0.0;
+    let cbf_wants = has2 && a2 > 0.0;
+    if !clf_wants && !cbf_wants {
+        return solution(0.0, 0.0);
+    }
+    // Omega^{clf}_{cbf-bar}: u = -(m/(m+1)) a1bar b1 / |b1|^2 if it keeps the CBF row satisfied.
+    if clf_wants {
+        let l1 = a1 / (k * n1);
+        if !has2 || a2 - l1 * c <= 0.0 {
+            return solution(l1, 0.0);
+        }
+    }
+    // Omega^{clf-bar}_{cbf}: u = -a2 b2 / |b2|^2 if it keeps the CLF row satisfied.
+    if cbf_wants {
+        let l2 = a2 / n2;
+        if !has1 || a1 - l2 * c <= 0.0 {
+            return solution(0.0, l2);
+        }
+    }
+    // Omega^{clf}_{cbf}: u = -mu1 b1 - mu2 b2. The determinant is >= |b1|^2 |b2|^2 / m > 0.
+    let d = k * n1 * n2 - c * c;
+    let mu1 = (n2 * a1 - c * a2) / d;
+    let mu2 = (k * n1 * a2 - c * a1) / d;
+    // The four regions partition the state space; rounding at a region boundary can leave a
+    // multiplier a few ulps below zero, where clamping is the continuous choice.
+    solution(mu1.max(0.0), mu2.max(0.0))
+}
+
+/// Rows of the general problem: index 0 is the CLF row, 1..=N the CBF rows.
+const MAX_ROWS: usize = MAX_OBSTACLES + 1;
+
+/// The gamma-m QP with any number of CBF rows (up to `MAX_OBSTACLES`), solved exactly by
+/// active-set enumeration (see the module documentation). `clf.a` is `gamma_f(a1)`.
+pub fn active_set(clf: Row, cbf: &[Row], m: f64) -> QpSolution {
+    assert!(cbf.len() <= MAX_OBSTACLES, "at most {MAX_OBSTACLES} CBF rows");
+    let n = cbf.len() + 1;
+    let mut rows = [Row::default(); MAX_ROWS];
+    rows[0] = clf;
+    rows[1..n].copy_from_slice(cbf);
+
+    // M = R H^-1 R' with H = diag(1, 1, m, m): the CLF row is (b1, b1), a CBF row (b2, 0).
+    let mut gram = [[0.0; MAX_ROWS]; MAX_ROWS];
+    for i in 0..n {
+        for j in 0..n {
+            gram[i][j] = dot(rows[i].b, rows[j].b);
+        }
+    }
+    gram[0][0] *= 1.0 + 1.0 / m;
+
+    let mut usable = [0usize; MAX_ROWS];
+    let mut n_usable = 0;
+    let mut infeasible = false;
+    for (i, row) in rows[..n].iter().enumerate() {
+        if dot(row.b, row.b) > 0.0 {
+            usable[n_usable] = i;
+            n_usable += 1;
+        } else if row.a > 0.0 {
+            infeasible = true;
+        }
+    }
+    let usable = &usable[..n_usable];
+
+    let mut best: Option<(f64, [usize; 3], usize, [f64; 3])> = None;
+    let mut consider = |set: [usize; 3], size: usize| -> bool {
+        let Some(lambda) = solve_active(&gram, &rows, set, size) else { return false };
+        let violation = kkt_violation(&gram, &rows, usable, set, size, lambda);
+        if best.is_none_or(|(v, ..)| violation < v) {
+            best = Some((violation, set, size, lambda));
+        }
+        violation == 0.0
+    };
+    'search: {
+        if consider([0; 3], 0) {
+            break 'search;
+        }
+        for (ia, &a) in usable.iter().enumerate() {
+            if consider([a, 0, 0], 1) {
+                break 'search;
+            }
+            for (ib, &b) in usable.iter().enumerate().skip(ia + 1) {
+                if consider([a, b, 0], 2) {
+                    break 'search;
+                }
+                for &c in usable.iter().skip(ib + 1) {
+                    if consider([a, b, c], 3) {
+                        break 'search;
+                    }
+                }
+            }
+        }
+    }
+    let (_, set, size, lambda) = best.expect("the empty active set always has a solution");
+
+    let mut ubar = [0.0; 2];
+    let mut delta = [0.0; 2];
+    let mut clf_active = false;
+    let mut binding: Option<(usize, f64)> = None;
+    for (&row, &l) in set[..size].iter().zip(&lambda[..size]) {
+        let l = l.max(0.0);
+        let b = rows[row].b;
+        ubar[0] -= l * b[0];
+        ubar[1] -= l * b[1];
+        if row == 0 {
+            clf_active = l > 0.0;
+            delta = [-l * b[0] / m, -l * b[1] / m];
+        } else if l > 0.0 && binding.is_none_or(|(_, lb)| l > lb) {
+            binding = Some((row - 1, l));
+        }
+    }
+    let region = match (clf_active, binding.is_some()) {
+        (false, false) => Region::Unconstrained,
+        (true, false) => Region::Clf,
+        (false, true) => Region::Cbf,
+        (true, true) => Region::ClfCbf,
+    };
+    QpSolution { ubar, delta, region, infeasible_row: infeasible, binding_cbf: binding.map(|(i, _)| i) }
+}
+
+/// Multipliers that make the rows of `set` hold with equality: with `w = -H^-1 sum_j lambda_j r_j`,
+/// row `i` reads `a_i - (M lambda)_i = 0`, so `M_S lambda_S = a_S`. Returns `None` when the rows of
+/// the set are (numerically) dependent.
+fn solve_active(
+    gram: &[[f64; MAX_ROWS]; MAX_ROWS],
+    rows: &[Row; MAX_ROWS],
+    set: [usize; 3],
+    size: usize,
+) -> Option<[f64; 3]> {
+    let mut mat = [[0.0; 4]; 3];
+    let mut scale: f64 = 0.0;
+    for r in 0..size {
+        for c in 0..size {
+            mat[r][c] = gram[set[r]][set[c]];
+            scale = scale.max(mat[r][c].abs());
+        }
+        mat[r][3] = rows[set[r]].a;
+    }
+    // Gaussian elimination with partial pivoting on the augmented 3x4 system.
+    for col in 0..size {
+        let pivot = (col..size).max_by(|&i, &j| mat[i][col].abs().total_cmp(&mat[j][col].abs()))?;
+        if mat[pivot][col].abs() <= 1e-12 * scale {
+            return None;
+        }
+        mat.swap(col, pivot);
+        for r in col + 1..size {
+            let f = mat[r][col] / mat[col][col];
+            for c in col..4 {
+                mat[r][c] -= f * mat[col][c];
+            }
+        }
+    }
+    let mut lambda = [0.0; 3];
+    for r in (0..size).rev() {
+        let mut acc = mat[r][3];
+        for c in r + 1..size {
+            acc -= mat[r][c] * lambda[c];
+        }
+        lambda[r] = acc / mat[r][r];
+    }
+    Some(lambda)
+}
+
+/// How far the candidate is from satisfying the KKT conditions: the largest negative multiplier
+/// and the largest constraint violation, each relative to the size of the terms it compares.
+/// Exactly zero when the candidate is optimal up to rounding.
+fn kkt_violation(
+    gram: &[[f64; MAX_ROWS]; MAX_ROWS],
+    rows: &[Row; MAX_ROWS],
+    usable: &[usize],
+    set: [usize; 3],
+    size: usize,
+    lambda: [f64; 3],
+) -> f64 {
+    const TOL: f64 = 1e-11;
+    let lambda_scale = lambda[..size].iter().fold(0.0f64, |s, l| s.max(l.abs()));
+    let mut worst: f64 = 0.0;
+    for &l in &lambda[..size] {
+        if l < -TOL * lambda_scale {
+            worst = worst.max(-l / lambda_scale.max(f64::MIN_POSITIVE));
+        }
+    }
+    for &k in usable {
+        // Constraint value at the candidate: a_k + r_k . w = a_k - sum_j M_kj lambda_j.
+        let mut value = rows[k].a;
+        let mut size_of_terms = rows[k].a.abs();
+        for j in 0..size {
+            let term = gram[k][set[j]] * lambda[j];
+            value -= term;
+            size_of_terms += term.abs();
+        }
+        if value > TOL * size_of_terms {
+            worst = worst.max(value / size_of_terms);
+        }
+    }
+    worst
+}

@@ -1,0 +1,46 @@
+//! eq:transform: accelerations `(u_v, u_omega)` to wheel torques, and the braking law.
+
+/// Wheel torques [N m], in the paper's sign convention (eq:kinetics: `tau_l - tau_r` turns the
+/// robot towards positive `omega`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Torques {
+    pub left: f64,
+    pub right: f64,
+}
+
+impl Torques {
+    pub fn max_abs(&self) -> f64 {
+        self.left.abs().max(self.right.abs())
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.left.is_finite() && self.right.is_finite()
+    }
+
+    /// Scales both torques by one factor so that neither exceeds `limit`: the direction in
+    /// `(u_v, u_omega)` is kept, only its size shrinks.
+    pub fn scaled_within(self, limit: f64) -> Self {
+        let peak = self.max_abs();
+        if peak <= limit {
+            return self;
+        }
+        let s = limit / peak;
+        Self { left: self.left * s, right: self.right * s }
+    }
+}
+
+/// eq:transform: `[tau_l, tau_r] = (r/2) [[m, I/(2R)], [m, -I/(2R)]] [u_v, u_omega]`, which makes
+/// eq:kinetics read `v_dot = u_v`, `omega_dot = u_omega` (eq:dynamics).
+pub fn torques_from_accelerations(robot: &scenario::Robot, u_v: f64, u_omega: f64) -> Torques {
+    let half_r = 0.5 * robot.wheel_radius_m;
+    let lin = robot.mass_kg * u_v;
+    let rot = robot.inertia_kg_m2 / (2.0 * robot.axle_length_m) * u_omega;
+    Torques { left: half_r * (lin + rot), right: half_r * (lin - rot) }
+}
+
+/// The braking law shared by the arrival hold, STOP and the plant's watchdog: drive `v` and
+/// `omega` to zero at `rate` [1/s], never with more than `torque_limit` per wheel. Zero torque is
+/// not a stop: an undamped robot coasts.
+pub fn brake(robot: &scenario::Robot, v: f64, omega: f64, rate: f64, torque_limit: f64) -> Torques {
+    torques_from_accelerations(robot, -rate * v, -rate * omega).scaled_within(torque_limit)
+}

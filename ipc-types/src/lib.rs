@@ -1,0 +1,1 @@
+//! Messages and services (filled in by the three-process issue).

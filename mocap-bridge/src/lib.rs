@@ -1,0 +1,1 @@
+//! Motion-capture bridge (filled in by the three-process issue).

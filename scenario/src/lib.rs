@@ -1,0 +1,94 @@
+//! The scenario file.
+//!
+//! One TOML file describes a run: the robot, the controller's gains, the goal, the obstacles, the
+//! initial state and the rates. Every parameter is declared here once, with its type, its default
+//! (or none, when a run without it would be meaningless), its meaning in a doc comment, and its
+//! validation in the section's `validate`. Unknown keys are errors: a misspelt gain must not be
+//! replaced silently by its default.
+//!
+//! Symbols follow the paper (`../shared/seed`, "Further Results on Safety-Critical Stabilization of
+//! Force-Controlled Nonholonomic Mobile Robots").
+
+mod error;
+mod sections;
+
+pub use error::ConfigError;
+pub use sections::*;
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// A whole run, as read from one scenario file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Free text shown in summaries.
+    #[serde(default)]
+    pub description: String,
+    pub robot: Robot,
+    #[serde(default)]
+    pub controller: Controller,
+    pub goal: Pose,
+    /// Circular obstacles, one CBF row each.
+    #[serde(default)]
+    pub obstacles: Vec<Obstacle>,
+    pub initial: InitialState,
+    #[serde(default)]
+    pub timing: Timing,
+    #[serde(default)]
+    pub actuator: Actuator,
+}
+
+impl Scenario {
+    /// Reads, parses and validates a scenario file. Every error names the file and the key.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { file: path.to_path_buf(), source })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates scenario text; `file` is only used in error messages.
+    pub fn parse(text: &str, file: &Path) -> Result<Self, ConfigError> {
+        let file: PathBuf = file.to_path_buf();
+        let deserializer = toml::Deserializer::parse(text).map_err(|e| ConfigError::Parse {
+            file: file.clone(),
+            key: String::new(),
+            message: e.to_string(),
+        })?;
+        let scenario: Scenario =
+            serde_path_to_error::deserialize(deserializer).map_err(|e| ConfigError::Parse {
+                file: file.clone(),
+                key: e.path().to_string(),
+                message: e.inner().to_string(),
+            })?;
+        scenario.validate().map_err(|(key, reason)| ConfigError::Invalid { file, key, reason })?;
+        Ok(scenario)
+    }
+
+    fn validate(&self) -> Result<(), (String, String)> {
+        self.robot.validate("robot")?;
+        self.controller.validate("controller")?;
+        self.goal.validate("goal")?;
+        if self.obstacles.len() > MAX_OBSTACLES {
+            return Err((
+                "obstacles".into(),
+                format!("at most {MAX_OBSTACLES} obstacles are supported, got {}", self.obstacles.len()),
+            ));
+        }
+        for (i, obstacle) in self.obstacles.iter().enumerate() {
+            obstacle.validate(&format!("obstacles[{i}]"))?;
+        }
+        self.initial.validate("initial")?;
+        self.timing.validate("timing")?;
+        self.actuator.validate("actuator")?;
+        Ok(())
+    }
+}
+
+/// Upper bound on obstacles, so that the controller's per-step QP works in fixed-size arrays.
+pub const MAX_OBSTACLES: usize = 8;
+
+#[cfg(test)]
+mod tests;

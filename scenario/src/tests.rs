@@ -1,0 +1,99 @@
+//! One test per way a scenario file can be wrong: each must be refused with the file and the key.
+
+use std::path::Path;
+
+use crate::{ConfigError, Scenario};
+
+const GOOD: &str = include_str!("../../scenarios/paper-experiment.toml");
+
+fn parse(text: &str) -> Result<Scenario, ConfigError> {
+    Scenario::parse(text, Path::new("bad.toml"))
+}
+
+/// Asserts the error names the file and `key`, and that its message contains `needle`.
+fn assert_refused(text: &str, key: &str, needle: &str) {
+    let err = parse(text).expect_err("a bad scenario was accepted");
+    let message = err.to_string();
+    assert_eq!(err.key(), key, "wrong key in: {message}");
+    assert!(message.contains("bad.toml"), "file not named in: {message}");
+    assert!(message.contains(key), "key not named in: {message}");
+    assert!(message.contains(needle), "`{needle}` not in: {message}");
+}
+
+#[test]
+fn both_paper_scenarios_load() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for name in ["paper-experiment.toml", "paper-sim.toml"] {
+        let s = Scenario::load(root.join("scenarios").join(name)).unwrap();
+        assert_eq!(s.obstacles.len(), 1);
+        assert_eq!(s.timing.control_rate_hz, 330.0);
+        assert_eq!(s.controller, crate::Controller::default(), "{name} departs from the paper's gains");
+    }
+}
+
+#[test]
+fn unknown_key_is_an_error() {
+    let text = GOOD.replace("k_rho = 2.0", "k_rho = 2.0\nk_roh = 2.0");
+    assert_refused(&text, "controller.k_roh", "unknown field");
+}
+
+#[test]
+fn unknown_section_is_an_error() {
+    let text = format!("{GOOD}\n[controler]\nk_rho = 1.0\n");
+    assert_refused(&text, "controler", "unknown field");
+}
+
+#[test]
+fn missing_key_is_an_error() {
+    let text = GOOD.replace("mass_kg = 1.0\n", "");
+    assert_refused(&text, "robot", "missing field `mass_kg`");
+}
+
+#[test]
+fn missing_section_is_an_error() {
+    let text = GOOD.replace("[goal]", "[unused_goal]");
+    let err = parse(&text).unwrap_err();
+    assert!(err.to_string().contains("bad.toml"));
+}
+
+#[test]
+fn negative_mass_is_rejected_with_reason() {
+    let text = GOOD.replace("mass_kg = 1.0", "mass_kg = -1.0");
+    assert_refused(&text, "robot.mass_kg", "must be a finite number > 0, got -1");
+}
+
+#[test]
+fn slack_weight_below_one_is_rejected() {
+    let text = GOOD.replace("\nm = 1.0", "\nm = 0.5");
+    assert_refused(&text, "controller.m", ">= 1");
+}
+
+#[test]
+fn wrong_type_is_an_error() {
+    let text = GOOD.replace("mass_kg = 1.0", "mass_kg = \"heavy\"");
+    assert_refused(&text, "robot.mass_kg", "expected f64");
+}
+
+#[test]
+fn obstacle_errors_name_the_obstacle() {
+    let text = GOOD.replace("radius_m = 0.2", "radius_m = 0.0");
+    assert_refused(&text, "obstacles[0].radius_m", "> 0");
+}
+
+#[test]
+fn hysteresis_must_be_ordered() {
+    let text = GOOD.replace("hold_exit_radius_m = 0.01", "hold_exit_radius_m = 0.001");
+    assert_refused(&text, "controller.hold_exit_radius_m", ">= arrival_radius_m");
+}
+
+#[test]
+fn syntax_error_names_the_file() {
+    let err = parse("[robot\nmass_kg = 1").unwrap_err();
+    assert!(err.to_string().starts_with("bad.toml:"), "{err}");
+}
+
+#[test]
+fn missing_file_names_the_file() {
+    let err = Scenario::load("/nonexistent/scenario.toml").unwrap_err();
+    assert!(err.to_string().contains("/nonexistent/scenario.toml"), "{err}");
+}
