@@ -1,1 +1,3 @@
-//! Helpers for the system tests (filled in by the three-process issue).
+//! Shared pieces of the oracles, system tests and benchmarks.
+
+pub mod qp_oracle;

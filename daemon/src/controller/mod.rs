@@ -292,7 +292,7 @@ impl Controller {
         };
         let (ubar, delta, region, infeasible, binding) = match solution {
             None => (clf.nominal_ubar(&self.clf), [0.0; 2], ActiveRegion::Nominal, false, None),
-            Some(s) => (s.ubar, s.delta, ActiveRegion::Qp(s.region), s.infeasible_row, s.binding_cbf),
+            Some(s) => (s.ubar, s.delta, ActiveRegion::Qp(s.region), s.infeasible, s.binding_cbf),
         };
         Law {
             u_v: rho * ubar[0],

@@ -16,7 +16,8 @@
 //!
 //! A row whose `b` is zero cannot be influenced by the input (paper, Remark after Prop. 2): it
 //! is either satisfied, and then inactive, or infeasible; an infeasible row is dropped and
-//! reported, because no input can change it.
+//! reported, because no input can change it. Several CBF rows can also contradict each other
+//! (obstacles on both sides); then no KKT point exists, and that too is reported.
 
 use scenario::MAX_OBSTACLES;
 
@@ -47,8 +48,10 @@ pub struct QpSolution {
     pub ubar: [f64; 2],
     pub delta: [f64; 2],
     pub region: Region,
-    /// A row with `b = 0` and `a > 0` was dropped: no input satisfies it.
-    pub infeasible_row: bool,
+    /// No input satisfies every row: a row with `b = 0` and `a > 0` was dropped, or (several CBF
+    /// rows) the rows contradict each other and the point returned is the least-violating
+    /// candidate. The caller must not act on it as if it were safe.
+    pub infeasible: bool,
     /// Index of the CBF row with the largest multiplier, if any CBF row is active.
     pub binding_cbf: Option<usize>,
 }
@@ -63,7 +66,7 @@ fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
 }
 
 /// Builds the solution from the multipliers `lambda_1` (CLF) and `lambda_2` (one CBF row).
-fn from_multipliers(clf: Row, l1: f64, cbf: Row, l2: f64, m: f64, infeasible_row: bool) -> QpSolution {
+fn from_multipliers(clf: Row, l1: f64, cbf: Row, l2: f64, m: f64, infeasible: bool) -> QpSolution {
     let ubar = [-l1 * clf.b[0] - l2 * cbf.b[0], -l1 * clf.b[1] - l2 * cbf.b[1]];
     let delta = [-l1 * clf.b[0] / m, -l1 * clf.b[1] / m];
     let region = match (l1 > 0.0, l2 > 0.0) {
@@ -72,7 +75,7 @@ fn from_multipliers(clf: Row, l1: f64, cbf: Row, l2: f64, m: f64, infeasible_row
         (false, true) => Region::Cbf,
         (true, true) => Region::ClfCbf,
     };
-    QpSolution { ubar, delta, region, infeasible_row, binding_cbf: (l2 > 0.0).then_some(0) }
+    QpSolution { ubar, delta, region, infeasible, binding_cbf: (l2 > 0.0).then_some(0) }
 }
 
 /// Theorem 1 (eq:QPcontrol). `clf.a` is `gamma_f(a1)`; `cbf` is the one CBF row, if any.
@@ -153,7 +156,7 @@ pub fn active_set(clf: Row, cbf: &[Row], m: f64) -> QpSolution {
     let mut best: Option<(f64, [usize; 3], usize, [f64; 3])> = None;
     let mut consider = |set: [usize; 3], size: usize| -> bool {
         let Some(lambda) = solve_active(&gram, &rows, set, size) else { return false };
-        let violation = kkt_violation(&gram, &rows, usable, set, size, lambda);
+        let violation = kkt_violation(&rows, usable, size, lambda, primal(&rows, set, size, lambda, m));
         if best.is_none_or(|(v, ..)| violation < v) {
             best = Some((violation, set, size, lambda));
         }
@@ -179,20 +182,17 @@ pub fn active_set(clf: Row, cbf: &[Row], m: f64) -> QpSolution {
             }
         }
     }
-    let (_, set, size, lambda) = best.expect("the empty active set always has a solution");
-
-    let mut ubar = [0.0; 2];
-    let mut delta = [0.0; 2];
+    let (violation, set, size, lambda) = best.expect("the empty active set always has a solution");
+    // A feasible problem has a KKT point, and the enumeration finds it: failing that, the CBF
+    // rows contradict each other.
+    let infeasible = infeasible || violation > 0.0;
+    let lambda = lambda.map(|l| l.max(0.0));
+    let (ubar, delta) = primal(&rows, set, size, lambda, m);
     let mut clf_active = false;
     let mut binding: Option<(usize, f64)> = None;
     for (&row, &l) in set[..size].iter().zip(&lambda[..size]) {
-        let l = l.max(0.0);
-        let b = rows[row].b;
-        ubar[0] -= l * b[0];
-        ubar[1] -= l * b[1];
         if row == 0 {
             clf_active = l > 0.0;
-            delta = [-l * b[0] / m, -l * b[1] / m];
         } else if l > 0.0 && binding.is_none_or(|(_, lb)| l > lb) {
             binding = Some((row - 1, l));
         }
@@ -203,7 +203,7 @@ pub fn active_set(clf: Row, cbf: &[Row], m: f64) -> QpSolution {
         (false, true) => Region::Cbf,
         (true, true) => Region::ClfCbf,
     };
-    QpSolution { ubar, delta, region, infeasible_row: infeasible, binding_cbf: binding.map(|(i, _)| i) }
+    QpSolution { ubar, delta, region, infeasible, binding_cbf: binding.map(|(i, _)| i) }
 }
 
 /// Multipliers that make the rows of `set` hold with equality: with `w = -H^-1 sum_j lambda_j r_j`,
@@ -249,34 +249,52 @@ fn solve_active(
     Some(lambda)
 }
 
-/// How far the candidate is from satisfying the KKT conditions: the largest negative multiplier
-/// and the largest constraint violation, each relative to the size of the terms it compares.
-/// Exactly zero when the candidate is optimal up to rounding.
-fn kkt_violation(
-    gram: &[[f64; MAX_ROWS]; MAX_ROWS],
+/// The primal point `w = (ubar, delta) = -H^-1 sum_j lambda_j r_j` of a candidate.
+fn primal(
     rows: &[Row; MAX_ROWS],
-    usable: &[usize],
     set: [usize; 3],
     size: usize,
     lambda: [f64; 3],
+    m: f64,
+) -> ([f64; 2], [f64; 2]) {
+    let mut ubar = [0.0; 2];
+    let mut delta = [0.0; 2];
+    for (&row, &l) in set[..size].iter().zip(&lambda[..size]) {
+        let b = rows[row].b;
+        ubar[0] -= l * b[0];
+        ubar[1] -= l * b[1];
+        if row == 0 {
+            delta = [-l * b[0] / m, -l * b[1] / m];
+        }
+    }
+    (ubar, delta)
+}
+
+/// How far a candidate is from satisfying the KKT conditions: its most negative multiplier
+/// (relative to the largest), and its largest row violation evaluated at the primal point
+/// (relative to the size of the row's terms, so that ill-conditioned multipliers, whose errors
+/// cancel in `w`, do not count). Exactly zero when the candidate is optimal up to rounding.
+fn kkt_violation(
+    rows: &[Row; MAX_ROWS],
+    usable: &[usize],
+    size: usize,
+    lambda: [f64; 3],
+    (ubar, delta): ([f64; 2], [f64; 2]),
 ) -> f64 {
-    const TOL: f64 = 1e-11;
+    const TOL: f64 = 1e-9;
     let lambda_scale = lambda[..size].iter().fold(0.0f64, |s, l| s.max(l.abs()));
     let mut worst: f64 = 0.0;
     for &l in &lambda[..size] {
         if l < -TOL * lambda_scale {
-            worst = worst.max(-l / lambda_scale.max(f64::MIN_POSITIVE));
+            worst = worst.max(-l / lambda_scale);
         }
     }
     for &k in usable {
-        // Constraint value at the candidate: a_k + r_k . w = a_k - sum_j M_kj lambda_j.
-        let mut value = rows[k].a;
-        let mut size_of_terms = rows[k].a.abs();
-        for j in 0..size {
-            let term = gram[k][set[j]] * lambda[j];
-            value -= term;
-            size_of_terms += term.abs();
-        }
+        // The CLF row acts on ubar + delta, the CBF rows on ubar.
+        let x = if k == 0 { [ubar[0] + delta[0], ubar[1] + delta[1]] } else { ubar };
+        let (a, b) = (rows[k].a, rows[k].b);
+        let value = a + b[0] * x[0] + b[1] * x[1];
+        let size_of_terms = a.abs() + (b[0] * x[0]).abs() + (b[1] * x[1]).abs();
         if value > TOL * size_of_terms {
             worst = worst.max(value / size_of_terms);
         }
