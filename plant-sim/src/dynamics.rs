@@ -118,3 +118,73 @@ impl Plant {
         (0..n).fold(*s, |state, _| self.rk4(&state, applied, h))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use daemon::controller::transform::torques_from_accelerations;
+
+    fn plant() -> Plant {
+        let robot = scenario::Robot { mass_kg: 1.0, inertia_kg_m2: 0.025, wheel_radius_m: 0.03, axle_length_m: 0.15 };
+        Plant { robot, actuator: scenario::Actuator::default() }
+    }
+
+    /// eq:transform followed by eq:kinetics is the identity (eq:dynamics), to rounding of the
+    /// larger of the two inputs.
+    #[test]
+    fn torque_transform_and_kinetics_round_trip() {
+        let p = plant();
+        for (u_v, u_omega) in [(1.0, 0.0), (0.0, 1.0), (-0.37, 2.5), (12.0, -7.0), (1e-9, 3e4)] {
+            let (v_dot, omega_dot) = p.accelerations(torques_from_accelerations(&p.robot, u_v, u_omega));
+            let size = u_v.abs() + u_omega.abs();
+            assert!((v_dot - u_v).abs() <= 1e-15 * size, "u_v {u_v}: {v_dot}");
+            assert!((omega_dot - u_omega).abs() <= 1e-15 * size, "u_omega {u_omega}: {omega_dot}");
+        }
+    }
+
+    #[test]
+    fn wheel_speeds_round_trip_and_balance_power() {
+        let p = plant();
+        let (v, omega) = (0.4, -1.3);
+        let w = p.wheel_speeds(v, omega);
+        let (v2, omega2) = p.body_velocity(w);
+        assert!((v - v2).abs() < 1e-15 && (omega - omega2).abs() < 1e-15);
+        // Power into the wheels equals the power of the body force and moment.
+        let tau = Torques { left: 0.2, right: -0.05 };
+        let (v_dot, omega_dot) = p.accelerations(tau);
+        let body = p.robot.mass_kg * v_dot * v + p.robot.inertia_kg_m2 * omega_dot * omega;
+        assert!((tau.left * w.left + tau.right * w.right - body).abs() < 1e-12);
+    }
+
+    /// Constant torques, no turning: uniformly accelerated straight line, which RK4 integrates
+    /// exactly (the solution is a quadratic in t).
+    #[test]
+    fn rk4_is_exact_for_uniform_acceleration() {
+        let p = plant();
+        let s0 = State { x: 1.0, y: -2.0, theta: 0.3, v: 0.5, omega: 0.0 };
+        let tau = torques_from_accelerations(&p.robot, 0.8, 0.0);
+        let s = p.advance(&s0, tau, 2.0, 1e-3);
+        let d = 0.5 * 2.0 + 0.5 * 0.8 * 4.0;
+        assert!((s.x - (1.0 + d * 0.3f64.cos())).abs() < 1e-12);
+        assert!((s.y - (-2.0 + d * 0.3f64.sin())).abs() < 1e-12);
+        assert!((s.v - 2.1).abs() < 1e-12);
+    }
+
+    /// Zero torque with v, omega constant: a circle of radius v/omega, to RK4's accuracy.
+    #[test]
+    fn rk4_follows_a_circle() {
+        let p = plant();
+        let s0 = State { x: 0.0, y: 0.0, theta: 0.0, v: 1.0, omega: 1.0 };
+        let s = p.advance(&s0, Torques::default(), std::f64::consts::TAU, 1e-3);
+        assert!(s.x.abs() < 1e-10 && s.y.abs() < 1e-10, "{s:?}");
+    }
+
+    #[test]
+    fn actuator_applies_dead_zone_then_saturation() {
+        let mut p = plant();
+        p.actuator.dead_zone_nm = 0.01;
+        p.actuator.torque_limit_nm = 0.5;
+        let out = p.applied(Torques { left: 0.005, right: -2.0 });
+        assert_eq!(out, Torques { left: 0.0, right: -0.5 });
+    }
+}
