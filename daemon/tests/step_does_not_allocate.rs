@@ -58,7 +58,12 @@ fn control_step_allocates_nothing_after_warm_up() {
             }
             let during = allocations() - before;
             assert!(sink.is_finite());
-            assert_eq!(during, 0, "{kind} with {} obstacles allocated {during} times in 2000 steps", s.obstacles.len());
+            assert_eq!(
+                during,
+                0,
+                "{kind} with {} obstacles allocated {during} times in 2000 steps",
+                s.obstacles.len()
+            );
         }
     }
 }

@@ -1,1 +1,10 @@
-//! Messages and services (filled in by the three-process issue).
+//! What travels between mocap-bridge, daemon and plant-sim, and how.
+//!
+//! - [`messages`]: the fixed-layout `#[repr(C)]` messages, each with a layout version;
+//! - [`clock`]: `CLOCK_MONOTONIC` nanoseconds, the one clock all timestamps use on a host;
+//! - [`services`]: the service names and QoS, built by one function every process uses, and the
+//!   typed sender/receiver pairs (data plus wake-up event) over iceoryx2.
+
+pub mod clock;
+pub mod messages;
+pub mod services;

@@ -125,7 +125,8 @@ mod tests {
     use daemon::controller::transform::torques_from_accelerations;
 
     fn plant() -> Plant {
-        let robot = scenario::Robot { mass_kg: 1.0, inertia_kg_m2: 0.025, wheel_radius_m: 0.03, axle_length_m: 0.15 };
+        let robot =
+            scenario::Robot { mass_kg: 1.0, inertia_kg_m2: 0.025, wheel_radius_m: 0.03, axle_length_m: 0.15 };
         Plant { robot, actuator: scenario::Actuator::default() }
     }
 

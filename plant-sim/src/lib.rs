@@ -3,3 +3,4 @@
 
 pub mod dynamics;
 pub mod offline;
+pub mod plot;

@@ -1,11 +1,13 @@
-//! `plant-sim offline ...`: closed-loop simulation without transport.
+//! `plant-sim offline ...`: closed-loop simulation without transport; `plant-sim plot ...`: its
+//! figures.
 
 use std::path::PathBuf;
+use std::str::FromStr;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use daemon::controller::ControllerKind;
-use plant_sim::offline;
+use plant_sim::{offline, plot};
 use scenario::Scenario;
 
 #[derive(Parser)]
@@ -31,6 +33,34 @@ enum Command {
         #[arg(long)]
         csv: Option<PathBuf>,
     },
+    /// Renders the paper's figures (path, polar coordinates, diagnostics) as PNGs.
+    Plot {
+        /// Also needed with --from-csv: it gives the obstacles, the start and the goal.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// all, nominal, clf-qp or clf-cbf-qp.
+        #[arg(long, default_value = "all")]
+        controller: Controllers,
+        /// Simulated time [s].
+        #[arg(long, default_value_t = 30.0)]
+        duration: f64,
+        /// Plots this run, written by `offline --csv`, instead of simulating.
+        #[arg(long, conflicts_with_all = ["controller", "duration"])]
+        from_csv: Option<PathBuf>,
+        #[arg(long)]
+        out_dir: PathBuf,
+    },
+}
+
+/// The controllers to simulate for `plot`: one, or `all` of them.
+#[derive(Clone)]
+struct Controllers(Vec<ControllerKind>);
+
+impl FromStr for Controllers {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "all" { Ok(Self(ControllerKind::ALL.to_vec())) } else { s.parse().map(|k| Self(vec![k])) }
+    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -42,6 +72,27 @@ fn main() -> anyhow::Result<()> {
                 offline::write_csv(&path, &records).with_context(|| format!("writing {}", path.display()))?;
             }
             print!("{}", offline::summarize(&s, controller, &records).to_text());
+        }
+        Command::Plot { scenario, controller, duration, from_csv, out_dir } => {
+            let s = Scenario::load(&scenario)?;
+            let runs = match from_csv {
+                Some(path) => {
+                    let records =
+                        offline::read_csv(&path).with_context(|| format!("reading {}", path.display()))?;
+                    let label = path
+                        .file_name()
+                        .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
+                    vec![(label, records)]
+                }
+                None => controller
+                    .0
+                    .into_iter()
+                    .map(|k| (k.name().to_string(), offline::simulate(&s, k, duration)))
+                    .collect(),
+            };
+            for file in plot::render_all(&s, &runs, &out_dir)? {
+                println!("{}", file.display());
+            }
         }
     }
     Ok(())

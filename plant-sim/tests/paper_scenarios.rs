@@ -24,7 +24,11 @@ fn experiment_scenario_clf_cbf_qp_parks_and_stays_clear() {
     let t5 = summary.t_reach_5cm_s.expect("never came within 5 cm");
     assert!(t5 < 8.0, "reached 5 cm only at {t5} s");
     let radius = s.obstacles[0].radius_m;
-    assert!(summary.min_center_distance_m[0] >= radius, "came within {} m of the centre", summary.min_center_distance_m[0]);
+    assert!(
+        summary.min_center_distance_m[0] >= radius,
+        "came within {} m of the centre",
+        summary.min_center_distance_m[0]
+    );
     assert!(records.iter().all(|r| r.h0 > 0.0), "h0 went negative");
     assert!(summary.final_rho < s.controller.arrival_radius_m, "final rho {}", summary.final_rho);
     let final_speed = records.last().map(|r| r.v.abs() + r.omega.abs()).unwrap();
@@ -85,7 +89,10 @@ fn simulation_scenario_clf_cbf_qp_first_four_seconds_are_deterministic() {
     let cbf_ticks = reference.iter().filter(|r| r.region.contains("cbf")).count();
     assert!(cbf_ticks > reference.len() / 2, "the CBF row was active on only {cbf_ticks} ticks");
     let at_4s = reference.last().unwrap();
-    assert!(at_4s.clearance < 0.05 && at_4s.v.abs() < 0.05, "not braking against the obstacle at 4 s: {at_4s:?}");
+    assert!(
+        at_4s.clearance < 0.05 && at_4s.v.abs() < 0.05,
+        "not braking against the obstacle at 4 s: {at_4s:?}"
+    );
 }
 
 /// What comes after 4 s is reported as statistics over starts 1e-12 apart: the loop leaks a few
@@ -104,8 +111,11 @@ fn simulation_scenario_clf_cbf_qp_after_four_seconds_statistically() {
         clearances.push(summary.min_clearance_m[0]);
     }
     let (t_min, t_max) = park_times.iter().fold((f64::INFINITY, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
-    let (c_min, c_max) = clearances.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &c| (a.min(c), b.max(c)));
-    println!("12 starts 1e-12 apart: reach 5 cm in [{t_min:.2}, {t_max:.2}] s; min clearance in [{c_min:.4}, {c_max:.4}] m");
+    let (c_min, c_max) =
+        clearances.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &c| (a.min(c), b.max(c)));
+    println!(
+        "12 starts 1e-12 apart: reach 5 cm in [{t_min:.2}, {t_max:.2}] s; min clearance in [{c_min:.4}, {c_max:.4}] m"
+    );
     println!("park times {park_times:.2?}");
     assert!(t_max < 30.0, "a run did not park within 30 s");
     assert!(t_max - t_min > 1.0, "no sensitivity to the start: the run is not chaotic as documented");

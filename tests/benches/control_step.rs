@@ -27,10 +27,13 @@ struct Recorded {
 }
 
 fn record() -> Recorded {
-    let scenario = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-experiment.toml")).unwrap();
+    let scenario =
+        Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-experiment.toml")).unwrap();
     let records = plant_sim::offline::simulate(&scenario, ControllerKind::ClfCbfQp, 10.0);
-    let states: Vec<Measurement> =
-        records.iter().map(|r| Measurement { x: r.x, y: r.y, theta: r.theta, v: r.v, omega: r.omega }).collect();
+    let states: Vec<Measurement> = records
+        .iter()
+        .map(|r| Measurement { x: r.x, y: r.y, theta: r.theta, v: r.v, omega: r.omega })
+        .collect();
     let mut controller = Controller::new(ControllerKind::ClfCbfQp, &scenario);
     let qps = states
         .iter()
@@ -45,7 +48,12 @@ fn record() -> Recorded {
 }
 
 fn clarabel_solve(clf: Row, cbf: Row, m: f64) -> [f64; 4] {
-    let p = CscMatrix::from(&[[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, m, 0.0], [0.0, 0.0, 0.0, m]]);
+    let p = CscMatrix::from(&[
+        [1.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, m, 0.0],
+        [0.0, 0.0, 0.0, m],
+    ]);
     let a = CscMatrix::from(&[[clf.b[0], clf.b[1], clf.b[0], clf.b[1]], [cbf.b[0], cbf.b[1], 0.0, 0.0]]);
     let b = [-clf.a, -cbf.a];
     let settings = DefaultSettingsBuilder::default().verbose(false).build().unwrap();

@@ -1,0 +1,249 @@
+//! Services: names, QoS and typed ports, built here once for every process.
+//!
+//! iceoryx2 checks an opener's settings against the creator's (the creator's win; an opener's are
+//! minimums, and safe overflow must match), so every process must ask for the same values: they
+//! come from [`Qos::of`] and nowhere else. Choices, against iceoryx2's defaults:
+//! - `max_publishers(1)` everywhere: one writer per topic; a second daemon cannot publish
+//!   commands (its publisher is refused while the first lives).
+//! - Safe overflow on: a slow or dead subscriber never blocks a publisher (the real-time loop
+//!   must not block); the subscriber loses the oldest samples, which receivers detect from the
+//!   frame and sequence numbers.
+//! - Buffers deep enough to hold the samples of one scheduling hiccup; history 0 for poses and
+//!   commands (a stale pose or command must never be replayed to a late subscriber), 1 for state
+//!   and status (a late subscriber gets the current value at once).
+//! - Each data topic has an event service `<topic>/event`; the publisher notifies after every
+//!   send so receivers block in a WaitSet instead of polling.
+
+use std::marker::PhantomData;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::messages::{ActuatorFeedback, DaemonStatus, Message, MocapPose, PlantState, TorqueCommand};
+
+/// Environment variable naming the iceoryx2 namespace (the file prefix of every resource), so
+/// that separate systems on one host (a test next to a demo) never see each other.
+pub const NAMESPACE_ENV: &str = "ROBOT_IPC_NAMESPACE";
+pub const DEFAULT_NAMESPACE: &str = "robot";
+
+/// A failure to set up communication, with what was being done.
+#[derive(Debug, thiserror::Error)]
+#[error("{what}: {detail}")]
+pub struct IpcError {
+    pub what: String,
+    pub detail: String,
+}
+
+fn fail(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcError {
+    let what = what.into();
+    move |e| IpcError { what, detail: format!("{e:?}") }
+}
+
+/// Quality of service of one topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    pub buffer: usize,
+    pub history: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+}
+
+impl Qos {
+    pub fn of<T: Message>() -> Qos {
+        let (buffer, history) = match T::TOPIC {
+            t if t == MocapPose::TOPIC => (8, 0),
+            t if t == TorqueCommand::TOPIC => (8, 0),
+            t if t == ActuatorFeedback::TOPIC => (4, 1),
+            t if t == PlantState::TOPIC => (4, 1),
+            t if t == DaemonStatus::TOPIC => (4, 1),
+            other => panic!("no QoS declared for topic {other}"),
+        };
+        Qos { buffer, history, max_subscribers: 8, max_nodes: 16 }
+    }
+}
+
+/// The iceoryx2 configuration of the namespace in [`NAMESPACE_ENV`] (default `robot`). Built in
+/// code so no config file is needed; every process computes the same one.
+pub fn config() -> Result<Config, IpcError> {
+    let namespace = std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| DEFAULT_NAMESPACE.to_string());
+    config_for(&namespace)
+}
+
+pub fn config_for(namespace: &str) -> Result<Config, IpcError> {
+    let valid = !namespace.is_empty()
+        && namespace.len() <= 32
+        && namespace.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if !valid {
+        return Err(IpcError {
+            what: format!("{NAMESPACE_ENV}={namespace:?}"),
+            detail: "must be 1-32 characters of [A-Za-z0-9_-]".into(),
+        });
+    }
+    let mut cfg = Config::default();
+    cfg.global.prefix =
+        FileName::new(format!("{namespace}_").as_bytes()).map_err(|e| fail("iceoryx2 prefix")(&e))?;
+    Ok(cfg)
+}
+
+/// A process's connection to the system: one iceoryx2 node.
+pub struct Ipc {
+    node: Node<ipc::Service>,
+    config: Config,
+}
+
+impl Ipc {
+    /// Creates the node. Signal handling is left to the process (ctrlc), so iceoryx2 installs no
+    /// handlers of its own. Creating a node also removes what dead nodes left behind.
+    pub fn new(node_name: &str) -> Result<Self, IpcError> {
+        let config = config()?;
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(node_name).map_err(|e| fail(format!("node name {node_name}"))(&e))?)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| fail(format!("creating iceoryx2 node {node_name}"))(&e))?;
+        Ok(Self { node, config })
+    }
+
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    fn data_service<T: Message>(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
+    {
+        let q = Qos::of::<T>();
+        self.node
+            .service_builder(&service_name(T::TOPIC)?)
+            .publish_subscribe::<T>()
+            .max_publishers(1)
+            .max_subscribers(q.max_subscribers)
+            .max_nodes(q.max_nodes)
+            .subscriber_max_buffer_size(q.buffer)
+            .history_size(q.history)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| fail(format!("opening service {}", T::TOPIC))(&e))
+    }
+
+    fn event_service<T: Message>(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+        let q = Qos::of::<T>();
+        let name = event_topic(T::TOPIC);
+        self.node
+            .service_builder(&service_name(&name)?)
+            .event()
+            .max_notifiers(1)
+            .max_listeners(q.max_subscribers)
+            .max_nodes(q.max_nodes)
+            .open_or_create()
+            .map_err(|e| fail(format!("opening service {name}"))(&e))
+    }
+
+    /// The one writer of topic `T`. Fails while another process holds it.
+    pub fn sender<T: Message>(&self) -> Result<Sender<T>, IpcError> {
+        let publisher = self
+            .data_service::<T>()?
+            .publisher_builder()
+            .create()
+            .map_err(|e| fail(format!("publishing on {} (is another writer running?)", T::TOPIC))(&e))?;
+        let notifier = self
+            .event_service::<T>()?
+            .notifier_builder()
+            .create()
+            .map_err(|e| fail(format!("notifying on {} (is another writer running?)", T::TOPIC))(&e))?;
+        Ok(Sender { publisher, notifier })
+    }
+
+    /// A reader of topic `T`, with the listener to wait on.
+    pub fn receiver<T: Message>(&self) -> Result<Receiver<T>, IpcError> {
+        let subscriber = self
+            .data_service::<T>()?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| fail(format!("subscribing to {}", T::TOPIC))(&e))?;
+        let listener = self
+            .event_service::<T>()?
+            .listener_builder()
+            .create()
+            .map_err(|e| fail(format!("listening on {}", T::TOPIC))(&e))?;
+        Ok(Receiver { subscriber, listener, _t: PhantomData })
+    }
+}
+
+/// The name of the wake-up event service of a data topic.
+pub fn event_topic(topic: &str) -> String {
+    format!("{topic}/event")
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|e| fail(format!("service name {name}"))(&e))
+}
+
+/// Writes `T` and wakes its receivers.
+pub struct Sender<T: Message> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+}
+
+impl<T: Message> Sender<T> {
+    /// Copies `msg` into shared memory, delivers it and notifies. Never blocks (safe overflow).
+    /// Returns the number of subscribers reached.
+    pub fn send(&self, msg: &T) -> Result<usize, IpcError> {
+        let delivered =
+            self.publisher.send_copy(*msg).map_err(|e| fail(format!("sending on {}", T::TOPIC))(&e))?;
+        self.notifier.notify().map_err(|e| fail(format!("notifying on {}", T::TOPIC))(&e))?;
+        Ok(delivered)
+    }
+}
+
+/// Reads `T`; wait on [`Receiver::listener`] in a WaitSet.
+pub struct Receiver<T: Message> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    _t: PhantomData<T>,
+}
+
+impl<T: Message> Receiver<T> {
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Consumes pending wake-ups, so that a WaitSet does not fire again for them.
+    pub fn drain_events(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+
+    /// The next sample, if any.
+    pub fn receive(&self) -> Result<Option<T>, IpcError> {
+        match self.subscriber.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(fail(format!("receiving on {}", T::TOPIC))(&e)),
+        }
+    }
+
+    /// Waits up to `timeout` for a wake-up (for receivers outside a WaitSet).
+    pub fn wait(&self, timeout: std::time::Duration) -> Result<(), IpcError> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(|e| fail(format!("waiting on {}", T::TOPIC))(&e))
+    }
+}
+
+/// Whether the data service of `topic` exists in the namespace (a process is ready when its
+/// services exist).
+pub fn service_exists(config: &Config, topic: &str) -> Result<bool, IpcError> {
+    ipc::Service::does_exist(&service_name(topic)?, config, MessagingPattern::PublishSubscribe)
+        .map_err(|e| fail(format!("looking up {topic}"))(&e))
+}

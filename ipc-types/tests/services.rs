@@ -1,0 +1,37 @@
+//! The shared service setup: one writer per topic, delivery with wake-up, readiness lookup.
+
+use std::time::Duration;
+
+use ipc_types::messages::{Message, TorqueCommand};
+use ipc_types::services::{self, Ipc, NAMESPACE_ENV};
+
+#[test]
+fn one_writer_per_topic_and_messages_arrive_with_a_wake_up() {
+    // SAFETY: the only test in this binary that touches the environment.
+    unsafe { std::env::set_var(NAMESPACE_ENV, format!("svc-test-{}", std::process::id())) };
+    let first = Ipc::new("first-daemon").unwrap();
+    let second = Ipc::new("second-daemon").unwrap();
+    let sender = first.sender::<TorqueCommand>().unwrap();
+
+    let err = second.sender::<TorqueCommand>().err().expect("a second command writer was accepted");
+    assert!(err.to_string().contains("another writer"), "{err}");
+
+    assert!(services::service_exists(first.config(), TorqueCommand::TOPIC).unwrap());
+    let receiver = second.receiver::<TorqueCommand>().unwrap();
+    let msg = TorqueCommand {
+        layout_version: TorqueCommand::LAYOUT_VERSION,
+        seq: 7,
+        tau_l: 0.25,
+        ..Default::default()
+    };
+    assert_eq!(sender.send(&msg).unwrap(), 1);
+    receiver.wait(Duration::from_secs(1)).unwrap();
+    assert_eq!(receiver.receive().unwrap(), Some(msg));
+    assert_eq!(receiver.receive().unwrap(), None);
+}
+
+#[test]
+fn bad_namespace_is_refused_with_the_variable_named() {
+    let err = services::config_for("no spaces/allowed").unwrap_err();
+    assert!(err.to_string().contains(NAMESPACE_ENV), "{err}");
+}
