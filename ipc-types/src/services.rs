@@ -232,6 +232,11 @@ impl<T: Message> Receiver<T> {
         }
     }
 
+    /// Whether a sample is waiting (for busy-polling without taking it).
+    pub fn has_samples(&self) -> Result<bool, IpcError> {
+        self.subscriber.has_samples().map_err(|e| fail(format!("polling {}", T::TOPIC))(&e))
+    }
+
     /// Waits up to `timeout` for a wake-up (for receivers outside a WaitSet).
     pub fn wait(&self, timeout: std::time::Duration) -> Result<(), IpcError> {
         self.listener

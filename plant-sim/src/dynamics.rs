@@ -1,7 +1,7 @@
 //! The robot: kinematics eq:6 and kinetics eq:kinetics driven by wheel torques, integrated with
 //! RK4, and the actuator between the command and the wheels.
 
-use daemon::controller::transform::Torques;
+use daemon::controller::transform::{Torques, wheel_speeds};
 
 /// `(x, y, theta, v, omega)` in the world frame; `theta` is continuous (not wrapped).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -29,14 +29,6 @@ impl State {
     }
 }
 
-/// Wheel angular speeds [rad/s]. By power balance with eq:kinetics (`tau_l phi_l + tau_r phi_r =
-/// F v + M omega`): `phi_l = (v + 2R omega)/r`, `phi_r = (v - 2R omega)/r`.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct WheelSpeeds {
-    pub left: f64,
-    pub right: f64,
-}
-
 /// The robot and its motors.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plant {
@@ -58,17 +50,6 @@ impl Plant {
         Torques { left: one(command.left), right: one(command.right) }
     }
 
-    pub fn wheel_speeds(&self, v: f64, omega: f64) -> WheelSpeeds {
-        let (r, two_r) = (self.robot.wheel_radius_m, 2.0 * self.robot.axle_length_m);
-        WheelSpeeds { left: (v + two_r * omega) / r, right: (v - two_r * omega) / r }
-    }
-
-    /// `(v, omega)` from wheel speeds: the inverse of [`Plant::wheel_speeds`].
-    pub fn body_velocity(&self, w: WheelSpeeds) -> (f64, f64) {
-        let (r, two_r) = (self.robot.wheel_radius_m, 2.0 * self.robot.axle_length_m);
-        (0.5 * r * (w.left + w.right), r * (w.left - w.right) / (2.0 * two_r))
-    }
-
     /// eq:kinetics: `m v_dot = (tau_l + tau_r)/r`, `I omega_dot = 2R (tau_l - tau_r)/r`.
     pub fn accelerations(&self, wheel: Torques) -> (f64, f64) {
         let rb = &self.robot;
@@ -82,7 +63,7 @@ impl Plant {
     pub fn derivative(&self, s: &State, applied: Torques) -> State {
         let c = self.actuator.viscous_friction_nms;
         let wheel = if c > 0.0 {
-            let w = self.wheel_speeds(s.v, s.omega);
+            let w = wheel_speeds(&self.robot, s.v, s.omega);
             Torques { left: applied.left - c * w.left, right: applied.right - c * w.right }
         } else {
             applied
@@ -122,7 +103,7 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use daemon::controller::transform::torques_from_accelerations;
+    use daemon::controller::transform::{body_velocity, torques_from_accelerations};
 
     fn plant() -> Plant {
         let robot =
@@ -147,8 +128,8 @@ mod tests {
     fn wheel_speeds_round_trip_and_balance_power() {
         let p = plant();
         let (v, omega) = (0.4, -1.3);
-        let w = p.wheel_speeds(v, omega);
-        let (v2, omega2) = p.body_velocity(w);
+        let w = wheel_speeds(&p.robot, v, omega);
+        let (v2, omega2) = body_velocity(&p.robot, w);
         assert!((v - v2).abs() < 1e-15 && (omega - omega2).abs() < 1e-15);
         // Power into the wheels equals the power of the body force and moment.
         let tau = Torques { left: 0.2, right: -0.05 };

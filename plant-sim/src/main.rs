@@ -47,6 +47,7 @@ enum Command {
         /// Plots this run, written by `offline --csv`, instead of simulating.
         #[arg(long, conflicts_with_all = ["controller", "duration"])]
         from_csv: Option<PathBuf>,
+        /// Directory for the PNGs; created if missing.
         #[arg(long)]
         out_dir: PathBuf,
     },
@@ -59,7 +60,12 @@ struct Controllers(Vec<ControllerKind>);
 impl FromStr for Controllers {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        if s == "all" { Ok(Self(ControllerKind::ALL.to_vec())) } else { s.parse().map(|k| Self(vec![k])) }
+        if s == "all" {
+            return Ok(Self(ControllerKind::ALL.to_vec()));
+        }
+        s.parse()
+            .map(|k| Self(vec![k]))
+            .map_err(|_| format!("unknown controller `{s}` (expected all, nominal, clf-qp or clf-cbf-qp)"))
     }
 }
 

@@ -39,14 +39,14 @@ const FONT_PATHS: [&str; 6] = [
 /// The `Record::region` names, bottom to top on the region panel.
 const REGIONS: [&str; 6] = ["hold", "nominal", "none", "clf", "cbf", "clf-cbf"];
 
-// matplotlib's "tab10" colours: distinct, and familiar from the paper's kind of figures.
-/// Colours for runs that are not named after a controller.
-const PALETTE: [RGBColor; 4] =
-    [RGBColor(148, 103, 189), RGBColor(140, 86, 75), RGBColor(227, 119, 194), RGBColor(127, 127, 127)];
+// matplotlib's "tab10" colours: distinct from each other and on white.
 const TAB_BLUE: RGBColor = RGBColor(31, 119, 180);
 const TAB_ORANGE: RGBColor = RGBColor(255, 127, 14);
 const TAB_GREEN: RGBColor = RGBColor(44, 160, 44);
 const TAB_RED: RGBColor = RGBColor(214, 39, 40);
+/// Colours for runs that are not named after a controller (tab10's purple, brown, pink, grey).
+const PALETTE: [RGBColor; 4] =
+    [RGBColor(148, 103, 189), RGBColor(140, 86, 75), RGBColor(227, 119, 194), RGBColor(127, 127, 127)];
 
 const TITLE_PX: u32 = 24;
 const SUBTITLE_PX: u32 = 17;
@@ -54,7 +54,7 @@ const LABEL_PX: u32 = 17;
 const TICK_PX: u32 = 15;
 const MARGIN_PX: u32 = 12;
 const X_LABEL_AREA_PX: u32 = 48;
-const Y_LABEL_AREA_PX: u32 = 80;
+const Y_LABEL_AREA_PX: u32 = 88;
 
 /// All figures: `path.png`, `polar.png` and one `diagnostics-<label>.png` per run.
 pub fn render_all(scenario: &Scenario, runs: &[Run], out_dir: &Path) -> Result<Vec<PathBuf>> {
@@ -93,6 +93,8 @@ pub fn path_figure(scenario: &Scenario, runs: &[Run], out_dir: &Path) -> Result<
             .configure_mesh()
             .x_desc("x [m]")
             .y_desc("y [m]")
+            .x_label_formatter(&format_linear)
+            .y_label_formatter(&format_linear)
             .label_style((FONT, TICK_PX))
             .axis_desc_style((FONT, LABEL_PX))
             .light_line_style(WHITE.mix(0.0))
@@ -116,7 +118,7 @@ pub fn path_figure(scenario: &Scenario, runs: &[Run], out_dir: &Path) -> Result<
         for (i, (label, records)) in runs.iter().enumerate() {
             let color = run_color(label, i);
             let points = records.iter().map(|r| (r.x, r.y)).collect();
-            draw_line(&mut chart, &Line { label: label.clone(), color, points }, 2)?;
+            draw_line(&mut chart, &Line { label: label.clone(), color, points }, 2, |_| true)?;
         }
 
         let heading = |theta: f64| (theta.cos(), theta.sin());
@@ -134,9 +136,8 @@ pub fn path_figure(scenario: &Scenario, runs: &[Run], out_dir: &Path) -> Result<
         let goal_heading = heading(scenario.goal.theta_rad);
         let marks = [("start", start, (-dx, -dy)), ("goal", goal, goal_heading)];
         for (name, at, (ax, ay)) in marks {
-            let offset = ((22.0 * ax) as i32, (-22.0 * ay) as i32);
-            let style =
-                TextStyle::from((FONT, LABEL_PX).into_font()).pos(Pos::new(HPos::Center, VPos::Center));
+            let offset = ((12.0 * ax) as i32, (-12.0 * ay) as i32);
+            let style = TextStyle::from((FONT, LABEL_PX).into_font()).pos(facing(ax, ay));
             chart.draw_series([EmptyElement::at(at)
                 + Circle::new((0, 0), 6, BLACK.filled())
                 + Circle::new((0, 0), 3, WHITE.filled())
@@ -159,21 +160,24 @@ pub fn path_figure(scenario: &Scenario, runs: &[Run], out_dir: &Path) -> Result<
 pub fn polar_figure(scenario: &Scenario, runs: &[Run], out_dir: &Path) -> Result<Vec<PathBuf>> {
     let file = out_dir.join("polar.png");
     let t = time_range(runs.iter().map(|(_, records)| records.as_slice()))?;
-    figure(&file, (800, 900), "Polar coordinates", scenario, |body| {
-        let quantities: [(&str, fn(&Record) -> f64); 3] =
-            [("rho [m]", |r| r.rho), ("alpha [rad]", |r| r.alpha), ("psi [rad]", |r| r.psi)];
-        let areas = body.split_evenly((quantities.len(), 1));
-        for (i, (area, (y_desc, value))) in areas.iter().zip(quantities).enumerate() {
-            let lines = runs
-                .iter()
-                .enumerate()
-                .map(|(k, (label, records))| Line::of(label, run_color(label, k), records, value))
-                .collect();
-            let panel = Panel { y_desc, lines, reference: None, legend: i == 0, levels: None };
-            linear_panel(area, t.clone(), &panel, i + 1 == quantities.len())?;
-        }
-        Ok(())
-    })?;
+    // One line per run; the first panel carries the legend for all three.
+    let panel = |y_desc, value: fn(&Record) -> f64, legend| Panel {
+        y_desc,
+        lines: runs
+            .iter()
+            .enumerate()
+            .map(|(k, (label, records))| Line::of(label, run_color(label, k), records, value))
+            .collect(),
+        scale: Scale::Linear,
+        reference: None,
+        legend,
+    };
+    let panels = [
+        panel("rho [m]", |r| r.rho, true),
+        panel("alpha [rad]", |r| r.alpha, false),
+        panel("psi [rad]", |r| r.psi, false),
+    ];
+    figure(&file, (800, 900), "Polar coordinates", scenario, |body| stack(body, t, &panels))?;
     Ok(vec![file])
 }
 
@@ -191,56 +195,43 @@ fn diagnostics_figure(
 ) -> Result<PathBuf> {
     let file = out_dir.join(format!("diagnostics-{}.png", file_safe(label)));
     let t = time_range([records])?;
-    figure(&file, (800, 1050), &format!("Diagnostics: {label}"), scenario, |body| {
-        let areas = body.split_evenly((4, 1));
-
-        let barrier = Panel {
+    let panels = [
+        Panel {
             y_desc: "h0, h",
             lines: vec![
                 Line::of("h0", TAB_BLUE, records, |r| r.h0),
                 Line::of("h", TAB_ORANGE, records, |r| r.h),
             ],
+            scale: Scale::Linear,
             reference: Some(0.0),
             legend: true,
-            levels: None,
-        };
-        linear_panel(&areas[0], t.clone(), &barrier, false)?;
-
-        // A log axis has no place for zero or below: such values are gaps.
-        let clf =
-            Panel {
-                y_desc: "V",
-                lines: vec![Line::of("V", TAB_GREEN, records, |r| {
-                    if r.v_lyap > 0.0 { r.v_lyap } else { f64::NAN }
-                })],
-                reference: None,
-                legend: false,
-                levels: None,
-            };
-        time_panel(&areas[1], t.clone(), log_range(&clf.lines).log_scale(), &clf, false)?;
-
-        let torques = Panel {
+        },
+        Panel {
+            y_desc: "V",
+            lines: vec![Line::of("V", TAB_GREEN, records, |r| r.v_lyap)],
+            scale: Scale::Log,
+            reference: None,
+            legend: false,
+        },
+        Panel {
             y_desc: "torque [N m]",
             lines: vec![
                 Line::of("tau_l", TAB_BLUE, records, |r| r.tau_l),
                 Line::of("tau_r", TAB_RED, records, |r| r.tau_r),
             ],
+            scale: Scale::Linear,
             reference: Some(0.0),
             legend: true,
-            levels: None,
-        };
-        linear_panel(&areas[2], t.clone(), &torques, false)?;
-
-        let region = Panel {
+        },
+        Panel {
             y_desc: "active region",
             lines: vec![Line { label: "region".into(), color: BLACK, points: region_steps(records) }],
+            scale: Scale::Regions,
             reference: None,
             legend: false,
-            levels: Some(&REGIONS),
-        };
-        let top = (REGIONS.len() - 1) as f64;
-        time_panel(&areas[3], t, -0.5..top + 0.5, &region, true)
-    })?;
+        },
+    ];
+    figure(&file, (800, 1050), &format!("Diagnostics: {label}"), scenario, |body| stack(body, t, &panels))?;
     Ok(file)
 }
 
@@ -262,22 +253,68 @@ impl Line {
 struct Panel<'a> {
     y_desc: &'a str,
     lines: Vec<Line>,
+    scale: Scale,
     /// A horizontal line drawn across the panel, e.g. `h = 0`.
     reference: Option<f64>,
     legend: bool,
-    /// Names for the integer levels of the y axis, from 0 upwards, instead of numbers.
-    levels: Option<&'a [&'a str]>,
 }
 
-/// A panel whose y axis is linear and spans its lines and reference line.
-fn linear_panel(area: &Area, t: Range<f64>, panel: &Panel, bottom: bool) -> Result<()> {
-    let values = panel.lines.iter().flat_map(|l| l.points.iter().map(|p| p.1)).chain(panel.reference);
-    time_panel(area, t, padded(values), panel, bottom)
+/// A panel's y axis.
+enum Scale {
+    /// Spans the lines and the reference line.
+    Linear,
+    /// Spans the lines' positive values; the others are gaps, a log axis has no place for them.
+    Log,
+    /// The levels of [`REGIONS`], labelled with their names.
+    Regions,
 }
 
-/// Draws `panel` on `area` with the y axis `y`. Only the bottom panel of a stack labels the time
-/// axis; the others keep its ticks so that their grids line up.
-fn time_panel<Y>(area: &Area, t: Range<f64>, y: Y, panel: &Panel, bottom: bool) -> Result<()>
+impl Scale {
+    /// Whether the axis has a place for the finite value `v`.
+    fn shows(&self, v: f64) -> bool {
+        !matches!(self, Self::Log) || v > 0.0
+    }
+}
+
+/// Draws `panels` one above the other on `body`, sharing the time axis `t`.
+fn stack(body: &Area, t: Range<f64>, panels: &[Panel]) -> Result<()> {
+    let areas = body.split_evenly((panels.len(), 1));
+    for (i, (area, panel)) in areas.iter().zip(panels).enumerate() {
+        time_panel(area, t.clone(), panel, i + 1 == panels.len())?;
+    }
+    Ok(())
+}
+
+/// Draws `panel` on `area`. Only the bottom panel of a stack labels the time axis; the others keep
+/// its ticks so that their grids line up.
+fn time_panel(area: &Area, t: Range<f64>, panel: &Panel, bottom: bool) -> Result<()> {
+    let values = || panel.lines.iter().flat_map(|l| l.points.iter().map(|p| p.1));
+    match panel.scale {
+        Scale::Linear => {
+            let y = padded(values().chain(panel.reference));
+            draw_panel(area, t, y, (10, &format_linear), panel, bottom)
+        }
+        Scale::Log => {
+            let (lo, hi) = extent(values().filter(|v| panel.scale.shows(*v)));
+            let y = if lo.is_finite() { lo / 2.0..hi * 2.0 } else { 1e-3..1.0 };
+            draw_panel(area, t, y.log_scale(), (10, &format_log), panel, bottom)
+        }
+        Scale::Regions => {
+            let y = -0.5..REGIONS.len() as f64 - 0.5;
+            draw_panel(area, t, y, (REGIONS.len(), &region_name), panel, bottom)
+        }
+    }
+}
+
+/// [`time_panel`] on the y axis `y`, with at most `y_ticks.0` ticks labelled by `y_ticks.1`.
+fn draw_panel<Y>(
+    area: &Area,
+    t: Range<f64>,
+    y: Y,
+    y_ticks: (usize, &dyn Fn(&f64) -> String),
+    panel: &Panel,
+    bottom: bool,
+) -> Result<()>
 where
     Y: AsRangedCoord<Value = f64>,
     Y::CoordDescType: Ranged<ValueType = f64> + ValueFormatter<f64>,
@@ -287,38 +324,25 @@ where
         .x_label_area_size(if bottom { X_LABEL_AREA_PX } else { 8 })
         .y_label_area_size(Y_LABEL_AREA_PX)
         .build_cartesian_2d(t.clone(), y)?;
-    let level_name = |v: &f64| {
-        let k = v.round();
-        let name = panel.levels.and_then(|names| names.get(k as usize)).filter(|_| (v - k).abs() < 1e-9);
-        name.map_or_else(String::new, |n| n.to_string())
-    };
-    let number = |v: &f64| format_tick(*v);
-    let y_format: &dyn Fn(&f64) -> String = if panel.levels.is_some() { &level_name } else { &number };
     let blank = |_: &f64| String::new();
     let mut mesh = chart.configure_mesh();
     mesh.y_desc(panel.y_desc)
+        .y_labels(y_ticks.0)
+        .y_label_formatter(y_ticks.1)
+        .x_label_formatter(if bottom { &format_linear } else { &blank })
         .label_style((FONT, TICK_PX))
         .axis_desc_style((FONT, LABEL_PX))
-        .light_line_style(WHITE.mix(0.0))
-        .y_label_formatter(y_format);
-    if let Some(names) = panel.levels {
-        mesh.y_labels(names.len());
-    }
+        .light_line_style(WHITE.mix(0.0));
     if bottom {
         mesh.x_desc("t [s]");
-    } else {
-        mesh.x_label_formatter(&blank);
     }
     mesh.draw()?;
 
     if let Some(v) = panel.reference {
-        chart.draw_series([PathElement::new(
-            vec![(t.start, v), (t.end, v)],
-            BLACK.mix(0.6).stroke_width(1),
-        )])?;
+        chart.draw_series([PathElement::new(vec![(t.start, v), (t.end, v)], BLACK.mix(0.6))])?;
     }
     for line in &panel.lines {
-        draw_line(&mut chart, line, 1)?;
+        draw_line(&mut chart, line, 1, |v| panel.scale.shows(v))?;
     }
     if panel.legend {
         chart
@@ -332,18 +356,19 @@ where
     Ok(())
 }
 
-/// Draws `line` as one polyline per run of finite points, so that a gap breaks it instead of
-/// joining its ends; it has one legend entry however many pieces it has.
+/// Draws `line` as one polyline per run of finite points whose y the axis `shows`, so that a gap
+/// breaks it instead of joining its ends; it has one legend entry however many pieces it has.
 fn draw_line<'a, 'b, CT>(
     chart: &mut ChartContext<'a, BitMapBackend<'b>, CT>,
     line: &Line,
     width: u32,
+    shows: impl Fn(f64) -> bool,
 ) -> Result<()>
 where
     CT: CoordTranslate<From = (f64, f64)>,
 {
     let style = line.color.stroke_width(width);
-    let pieces = line.points.split(|(x, y)| !(x.is_finite() && y.is_finite()));
+    let pieces = line.points.split(|(x, y)| !(x.is_finite() && y.is_finite() && shows(*y)));
     chart.draw_series(pieces.filter(|p| !p.is_empty()).map(|p| PathElement::new(p.to_vec(), style)))?;
     let legend = line.color.stroke_width(2);
     chart
@@ -443,11 +468,16 @@ fn time_range<'a>(runs: impl IntoIterator<Item = &'a [Record]>) -> Result<Range<
     Ok(0.0..if end > 0.0 { end } else { 1.0 })
 }
 
+/// The least and greatest finite value; infinities for none.
+fn extent(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+}
+
 /// The finite `values`' extent plus 5 % each side; a constant or empty set gets a unit range.
 fn padded(values: impl Iterator<Item = f64>) -> Range<f64> {
-    let (lo, hi) = values
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = extent(values);
     if lo >= hi {
         let centre = if lo.is_finite() { lo } else { 0.0 };
         return centre - 1.0..centre + 1.0;
@@ -456,23 +486,37 @@ fn padded(values: impl Iterator<Item = f64>) -> Range<f64> {
     lo - pad..hi + pad
 }
 
-/// The positive finite values' extent, widened by a factor of 2 each side; decades 1e-3 to 1 when
-/// there are none.
-fn log_range(lines: &[Line]) -> Range<f64> {
-    let values =
-        lines.iter().flat_map(|l| l.points.iter().map(|p| p.1)).filter(|v| v.is_finite() && *v > 0.0);
-    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
-    if lo.is_finite() { lo / 2.0..hi * 2.0 } else { 1e-3..1.0 }
+/// Rounded to a millionth so that rounding noise in the tick values (`-3e-17`, `-0.0`) reads 0.
+fn format_linear(v: &f64) -> String {
+    format!("{}", (v * 1e6).round() / 1e6 + 0.0)
 }
 
-/// Plain decimals for ordinary magnitudes, scientific notation for very small or large ones.
-fn format_tick(v: f64) -> String {
-    let a = v.abs();
-    if a != 0.0 && !(1e-2..1e4).contains(&a) {
-        format!("{v:.0e}")
-    } else {
-        format!("{}", (v * 1e6).round() / 1e6)
-    }
+/// Decades of a log axis: `1e-3`.
+fn format_log(v: &f64) -> String {
+    format!("{v:.0e}")
+}
+
+/// The name of a level of [`Scale::Regions`]; ticks between levels stay blank.
+fn region_name(v: &f64) -> String {
+    let k = v.round();
+    let name = REGIONS.get(k as usize).filter(|_| k >= 0.0 && (v - k).abs() < 1e-9);
+    name.map_or_else(String::new, |n| n.to_string())
+}
+
+/// The anchor of a label placed in the direction `(ax, ay)` (y up) from its mark: the side of the
+/// text that faces the mark, so that the text never covers it.
+fn facing(ax: f64, ay: f64) -> Pos {
+    let h = match ax {
+        a if a > 0.4 => HPos::Left,
+        a if a < -0.4 => HPos::Right,
+        _ => HPos::Center,
+    };
+    let v = match ay {
+        a if a > 0.4 => VPos::Bottom,
+        a if a < -0.4 => VPos::Top,
+        _ => VPos::Center,
+    };
+    Pos::new(h, v)
 }
 
 /// A run's colour: fixed for the three controllers so that every figure agrees.

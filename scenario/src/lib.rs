@@ -38,6 +38,14 @@ pub struct Scenario {
     pub timing: Timing,
     #[serde(default)]
     pub actuator: Actuator,
+    #[serde(default)]
+    pub plant: Plant,
+    #[serde(default)]
+    pub daemon: Daemon,
+    #[serde(default)]
+    pub mocap: Mocap,
+    #[serde(default)]
+    pub supervisor: Supervisor,
 }
 
 impl Scenario {
@@ -83,7 +91,10 @@ impl Scenario {
         self.initial.validate("initial")?;
         self.timing.validate("timing")?;
         self.actuator.validate("actuator")?;
-        Ok(())
+        self.plant.validate("plant")?;
+        self.daemon.validate("daemon")?;
+        self.mocap.validate("mocap")?;
+        self.supervisor.validate("supervisor")
     }
 }
 

@@ -235,3 +235,268 @@ impl Actuator {
         non_negative(s, "viscous_friction_nms", self.viscous_friction_nms)
     }
 }
+
+/// The real-time plant (plant-sim standing in for the motor drivers).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Plant {
+    /// Integrator and publishing rate [Hz], paced by absolute deadlines.
+    pub rate_hz: f64,
+    /// No valid command for this long [ms] and the plant brakes on its own. Three missed
+    /// control periods plus the daemon's pose deadline would still be well inside it.
+    pub watchdog_timeout_ms: f64,
+    /// Rate [1/s] of the braking law `u = -k (v, omega)` on STOP, HOLD and watchdog.
+    pub brake_gain_per_s: f64,
+    /// Largest wheel torque the braking law uses [N m].
+    pub brake_torque_nm: f64,
+    /// A command published longer ago than this [ms] when it arrives is refused.
+    pub command_max_age_ms: f64,
+}
+
+impl Default for Plant {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000.0,
+            watchdog_timeout_ms: 50.0,
+            brake_gain_per_s: 10.0,
+            brake_torque_nm: 0.5,
+            command_max_age_ms: 20.0,
+        }
+    }
+}
+
+impl Plant {
+    pub(crate) fn validate(&self, s: &str) -> Check {
+        positive(s, "rate_hz", self.rate_hz)?;
+        require(self.rate_hz <= 20_000.0, s, "rate_hz", || format!("must be <= 20000, got {}", self.rate_hz))?;
+        positive(s, "watchdog_timeout_ms", self.watchdog_timeout_ms)?;
+        positive(s, "brake_gain_per_s", self.brake_gain_per_s)?;
+        positive(s, "brake_torque_nm", self.brake_torque_nm)?;
+        positive(s, "command_max_age_ms", self.command_max_age_ms)
+    }
+}
+
+/// How the daemon waits for the next pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitStrategy {
+    /// Block in the WaitSet until the pose event (cheapest in CPU).
+    Block,
+    /// Busy-poll the subscriber in a window around the expected arrival, block otherwise.
+    SpinThenBlock,
+}
+
+/// Optional real-time settings of a process; all off by default.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Realtime {
+    /// SCHED_FIFO priority 1-99 of the real-time thread; 0 leaves the default scheduler.
+    pub sched_fifo_priority: u8,
+    /// CPUs the process may run on; empty leaves the default.
+    pub cpu_affinity: Vec<usize>,
+    /// Lock all pages in memory (no page faults in the loop).
+    pub mlockall: bool,
+}
+
+impl Realtime {
+    pub(crate) fn validate(&self, s: &str) -> Check {
+        require(self.sched_fifo_priority <= 99, s, "sched_fifo_priority", || {
+            format!("must be 0 (off) or 1-99, got {}", self.sched_fifo_priority)
+        })
+    }
+}
+
+/// The safety daemon: deadlines, validation limits and fallbacks.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Daemon {
+    /// `nominal`, `clf-qp` or `clf-cbf-qp`.
+    pub controller: String,
+    /// No fresh pose for this long [ms] (about three frames at 330 Hz) and the daemon publishes
+    /// STOP, then again every `stop_repeat_ms` while it lasts.
+    pub pose_deadline_ms: f64,
+    /// Period of repeated STOP commands while a fault lasts [ms].
+    pub stop_repeat_ms: f64,
+    /// A pose captured longer ago than this when it arrives is refused [ms].
+    pub pose_max_age_ms: f64,
+    /// A capture time ahead of the daemon's clock by more than this is refused [ms].
+    pub future_tolerance_ms: f64,
+    /// Fastest the robot can move [m/s]; a faster jump between poses is refused.
+    pub max_speed_mps: f64,
+    /// Fastest it can turn [rad/s].
+    pub max_yaw_rate_radps: f64,
+    /// Allowance on top of the speed limits for measurement noise [m] and [rad].
+    pub jump_margin_m: f64,
+    pub jump_margin_rad: f64,
+    /// This many rejected poses in a row and the daemon stops.
+    pub max_consecutive_rejections: u32,
+    /// Leaving STOP needs this many consecutive valid poses (33 = 100 ms at 330 Hz).
+    pub resume_after_valid_poses: u32,
+    /// Wheel feedback older than this [ms] stops the robot.
+    pub feedback_max_age_ms: f64,
+    /// A control step longer than this [us] (pose received to command ready) is replaced by STOP.
+    pub compute_budget_us: f64,
+    /// Rate of the status message [Hz].
+    pub status_rate_hz: f64,
+    /// Capacity of the bounded telemetry channel out of the real-time loop.
+    pub telemetry_capacity: usize,
+    pub wait_strategy: WaitStrategy,
+    /// Spin-then-block: poll from this long [us] before the expected arrival of the next pose.
+    pub spin_window_us: f64,
+    pub realtime: Realtime,
+}
+
+impl Default for Daemon {
+    fn default() -> Self {
+        Self {
+            controller: "clf-cbf-qp".into(),
+            pose_deadline_ms: 10.0,
+            stop_repeat_ms: 10.0,
+            pose_max_age_ms: 20.0,
+            future_tolerance_ms: 1.0,
+            max_speed_mps: 3.0,
+            max_yaw_rate_radps: 20.0,
+            jump_margin_m: 0.01,
+            jump_margin_rad: 0.1,
+            max_consecutive_rejections: 5,
+            resume_after_valid_poses: 33,
+            feedback_max_age_ms: 20.0,
+            compute_budget_us: 1000.0,
+            status_rate_hz: 10.0,
+            telemetry_capacity: 4096,
+            wait_strategy: WaitStrategy::Block,
+            spin_window_us: 200.0,
+            realtime: Realtime::default(),
+        }
+    }
+}
+
+impl Daemon {
+    pub(crate) fn validate(&self, s: &str) -> Check {
+        require(["nominal", "clf-qp", "clf-cbf-qp"].contains(&self.controller.as_str()), s, "controller", || {
+            format!("must be nominal, clf-qp or clf-cbf-qp, got {:?}", self.controller)
+        })?;
+        positive(s, "pose_deadline_ms", self.pose_deadline_ms)?;
+        positive(s, "stop_repeat_ms", self.stop_repeat_ms)?;
+        positive(s, "pose_max_age_ms", self.pose_max_age_ms)?;
+        non_negative(s, "future_tolerance_ms", self.future_tolerance_ms)?;
+        positive(s, "max_speed_mps", self.max_speed_mps)?;
+        positive(s, "max_yaw_rate_radps", self.max_yaw_rate_radps)?;
+        non_negative(s, "jump_margin_m", self.jump_margin_m)?;
+        non_negative(s, "jump_margin_rad", self.jump_margin_rad)?;
+        require(self.max_consecutive_rejections >= 1, s, "max_consecutive_rejections", || "must be >= 1".into())?;
+        require(self.resume_after_valid_poses >= 1, s, "resume_after_valid_poses", || "must be >= 1".into())?;
+        positive(s, "feedback_max_age_ms", self.feedback_max_age_ms)?;
+        positive(s, "compute_budget_us", self.compute_budget_us)?;
+        positive(s, "status_rate_hz", self.status_rate_hz)?;
+        require(self.telemetry_capacity >= 16, s, "telemetry_capacity", || {
+            format!("must be >= 16, got {}", self.telemetry_capacity)
+        })?;
+        non_negative(s, "spin_window_us", self.spin_window_us)?;
+        self.realtime.validate(&format!("{s}.realtime"))
+    }
+}
+
+/// Where the poses come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MocapSource {
+    /// The plant's ground truth with a motion-capture noise model.
+    Sim,
+}
+
+/// The motion-capture bridge. It publishes at `timing.control_rate_hz`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Mocap {
+    pub source: MocapSource,
+    /// Rigid-body id stamped on every pose.
+    pub body_id: u32,
+    /// Standard deviation of the position noise, per axis [m] (a VICON: about 1 mm).
+    pub position_noise_m: f64,
+    /// Standard deviation of the yaw noise [rad].
+    pub yaw_noise_rad: f64,
+    /// Capture to publish latency [ms].
+    pub latency_ms: f64,
+    /// Probability that a frame is lost.
+    pub drop_probability: f64,
+    /// Seed of the noise and drop generator (runs are reproducible).
+    pub seed: u64,
+}
+
+impl Default for Mocap {
+    fn default() -> Self {
+        Self {
+            source: MocapSource::Sim,
+            body_id: 1,
+            position_noise_m: 0.001,
+            yaw_noise_rad: 0.002,
+            latency_ms: 0.0,
+            drop_probability: 0.0,
+            seed: 1,
+        }
+    }
+}
+
+impl Mocap {
+    pub(crate) fn validate(&self, s: &str) -> Check {
+        non_negative(s, "position_noise_m", self.position_noise_m)?;
+        non_negative(s, "yaw_noise_rad", self.yaw_noise_rad)?;
+        non_negative(s, "latency_ms", self.latency_ms)?;
+        require((0.0..1.0).contains(&self.drop_probability), s, "drop_probability", || {
+            format!("must be in [0, 1), got {}", self.drop_probability)
+        })
+    }
+}
+
+/// What the supervisor does when a process exits on its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Leave it down (and stop the run if it was the daemon or the plant).
+    Never,
+    /// Restart it after a non-zero exit or a signal.
+    OnFailure,
+}
+
+impl RestartPolicy {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Never => "never",
+            Self::OnFailure => "on-failure",
+        }
+    }
+}
+
+/// The supervisor's policies.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Supervisor {
+    pub restart_mocap_bridge: RestartPolicy,
+    /// A safety controller that dies is a finding, not something to hide: never restart it
+    /// silently.
+    pub restart_daemon: RestartPolicy,
+    pub restart_plant: RestartPolicy,
+    /// Restarts allowed per process per run.
+    pub max_restarts: u32,
+    /// How long a process may take to become ready (its services exist) [s].
+    pub ready_timeout_s: f64,
+}
+
+impl Default for Supervisor {
+    fn default() -> Self {
+        Self {
+            restart_mocap_bridge: RestartPolicy::OnFailure,
+            restart_daemon: RestartPolicy::Never,
+            restart_plant: RestartPolicy::Never,
+            max_restarts: 3,
+            ready_timeout_s: 20.0,
+        }
+    }
+}
+
+impl Supervisor {
+    pub(crate) fn validate(&self, s: &str) -> Check {
+        positive(s, "ready_timeout_s", self.ready_timeout_s)
+    }
+}

@@ -97,3 +97,25 @@ fn missing_file_names_the_file() {
     let err = Scenario::load("/nonexistent/scenario.toml").unwrap_err();
     assert!(err.to_string().contains("/nonexistent/scenario.toml"), "{err}");
 }
+
+#[test]
+fn paper_scenarios_state_the_real_time_defaults() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let s = Scenario::load(root.join("scenarios/paper-experiment.toml")).unwrap();
+    assert_eq!(s.plant, crate::Plant::default());
+    assert_eq!(s.daemon, crate::Daemon::default());
+    assert_eq!(s.mocap, crate::Mocap::default());
+    assert_eq!(s.supervisor, crate::Supervisor::default());
+}
+
+#[test]
+fn unknown_wait_strategy_is_an_error() {
+    let text = GOOD.replace("wait_strategy = \"block\"", "wait_strategy = \"yield\"");
+    assert_refused(&text, "daemon.wait_strategy", "unknown variant");
+}
+
+#[test]
+fn unknown_controller_is_rejected() {
+    let text = GOOD.replace("controller = \"clf-cbf-qp\"", "controller = \"pid\"");
+    assert_refused(&text, "daemon.controller", "must be nominal, clf-qp or clf-cbf-qp");
+}

@@ -44,3 +44,24 @@ pub fn torques_from_accelerations(robot: &scenario::Robot, u_v: f64, u_omega: f6
 pub fn brake(robot: &scenario::Robot, v: f64, omega: f64, rate: f64, torque_limit: f64) -> Torques {
     torques_from_accelerations(robot, -rate * v, -rate * omega).scaled_within(torque_limit)
 }
+
+/// Wheel angular speeds [rad/s].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WheelSpeeds {
+    pub left: f64,
+    pub right: f64,
+}
+
+/// The wheel speeds of body velocities. By power balance with eq:kinetics (`tau_l phi_l +
+/// tau_r phi_r = F v + M omega`): `phi_l = (v + 2R omega)/r`, `phi_r = (v - 2R omega)/r`.
+pub fn wheel_speeds(robot: &scenario::Robot, v: f64, omega: f64) -> WheelSpeeds {
+    let (r, two_r) = (robot.wheel_radius_m, 2.0 * robot.axle_length_m);
+    WheelSpeeds { left: (v + two_r * omega) / r, right: (v - two_r * omega) / r }
+}
+
+/// `(v, omega)` from wheel speeds: the inverse of [`wheel_speeds`], how the daemon estimates the
+/// body velocities from the motor drivers' feedback.
+pub fn body_velocity(robot: &scenario::Robot, w: WheelSpeeds) -> (f64, f64) {
+    let (r, two_r) = (robot.wheel_radius_m, 2.0 * robot.axle_length_m);
+    (0.5 * r * (w.left + w.right), r * (w.left - w.right) / (2.0 * two_r))
+}

@@ -1,0 +1,51 @@
+//! `daemon --scenario FILE [--run-dir DIR]`: the safety controller process.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Parser;
+use daemon::controller::ControllerKind;
+use daemon::runtime::{self, Options};
+use scenario::Scenario;
+
+#[derive(Parser)]
+#[command(version, about = "The safety controller: one command for every fresh pose, STOP on any fault")]
+struct Cli {
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Where to write commands.csv and daemon.json.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Fault injection: delay every `--inject-every`-th control step by this many microseconds.
+    #[arg(long)]
+    inject_compute_delay_us: Option<u64>,
+    #[arg(long, default_value_t = 1)]
+    inject_every: u64,
+}
+
+fn main() -> anyhow::Result<()> {
+    let _log = ipc_types::process::init_logging();
+    let cli = Cli::parse();
+    let scenario = Scenario::load(&cli.scenario)?;
+    let kind: ControllerKind = scenario.daemon.controller.parse().map_err(anyhow::Error::msg)?;
+    let rt = &scenario.daemon.realtime;
+    for refused in ipc_types::process::apply_realtime(rt.sched_fifo_priority, &rt.cpu_affinity, rt.mlockall) {
+        tracing::warn!("real-time setting not applied: {refused}");
+    }
+    let shutdown = ipc_types::process::shutdown_flag();
+    let opts = Options {
+        run_dir: cli.run_dir.clone(),
+        inject_compute_delay: cli.inject_compute_delay_us.map(Duration::from_micros),
+        inject_every: cli.inject_every,
+    };
+    if opts.inject_compute_delay.is_some() {
+        tracing::warn!(?opts.inject_compute_delay, every = opts.inject_every, "FAULT INJECTION: compute delay");
+    }
+    tracing::info!(controller = %kind, scenario = %cli.scenario.display(), "daemon starting");
+    let summary = runtime::run(&scenario, kind, &opts, &shutdown)?;
+    tracing::info!(?summary, "daemon stopped");
+    if let Some(dir) = &cli.run_dir {
+        std::fs::write(dir.join("daemon.json"), serde_json::to_string_pretty(&summary)?)?;
+    }
+    Ok(())
+}

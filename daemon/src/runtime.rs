@@ -1,0 +1,168 @@
+//! The real-time loop: wait for a pose, validate, control, publish, in one thread. It does not
+//! allocate, lock, block on I/O or log: everything it has to say goes to the telemetry thread
+//! through a bounded channel, and what does not fit is counted as dropped.
+
+use std::cell::Cell;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::Context;
+use iceoryx2::prelude::*;
+use ipc_types::clock::monotonic_ns;
+use ipc_types::messages::{ActuatorFeedback, MocapPose, TorqueCommand};
+use ipc_types::services::{Ipc, Receiver, Sender};
+use scenario::{Scenario, WaitStrategy};
+
+use crate::controller::ControllerKind;
+use crate::safety::{SafetyLoop, Snapshot, Telemetry};
+use crate::telemetry;
+
+/// Options from the command line.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    pub run_dir: Option<PathBuf>,
+    /// Fault injection, only with the explicit `--inject-compute-delay-us` flag: every
+    /// `inject_every`-th control step is delayed by this much.
+    pub inject_compute_delay: Option<Duration>,
+    pub inject_every: u64,
+}
+
+/// Runs until `shutdown` is set; returns the final counters.
+pub fn run(scenario: &Scenario, kind: ControllerKind, opts: &Options, shutdown: &AtomicBool) -> anyhow::Result<Snapshot> {
+    let ipc = Ipc::new("daemon")?;
+    let commands = ipc.sender::<TorqueCommand>().context("is another daemon running?")?;
+    let poses = ipc.receiver::<MocapPose>()?;
+    let feedback = ipc.receiver::<ActuatorFeedback>()?;
+
+    let d = &scenario.daemon;
+    let (tx, rx) = crossbeam_channel::bounded(d.telemetry_capacity);
+    let telemetry = telemetry::spawn(rx, opts.run_dir.clone(), Duration::from_secs_f64(1.0 / d.status_rate_hz))?;
+
+    let mut core = SafetyLoop::new(scenario, kind);
+    let result = run_loop(&mut core, &Ports { commands: &commands, poses: &poses, feedback: &feedback }, scenario, opts, shutdown, &tx);
+    drop(tx);
+    telemetry.join().map_err(|_| anyhow::anyhow!("the telemetry thread panicked"))??;
+    result
+}
+
+struct Ports<'a> {
+    commands: &'a Sender<TorqueCommand>,
+    poses: &'a Receiver<MocapPose>,
+    feedback: &'a Receiver<ActuatorFeedback>,
+}
+
+fn run_loop(
+    core: &mut SafetyLoop,
+    ports: &Ports,
+    scenario: &Scenario,
+    opts: &Options,
+    shutdown: &AtomicBool,
+    tx: &crossbeam_channel::Sender<Telemetry>,
+) -> anyhow::Result<Snapshot> {
+    let d = &scenario.daemon;
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("creating the WaitSet: {e:?}"))?;
+    let pose_deadline = Duration::from_secs_f64(d.pose_deadline_ms * 1e-3);
+    let guard = waitset
+        .attach_deadline(ports.poses.listener(), pose_deadline)
+        .map_err(|e| anyhow::anyhow!("attaching the pose listener: {e:?}"))?;
+    let frame_ns = (1e9 / scenario.timing.control_rate_hz) as u64;
+    let spin_window_ns = (d.spin_window_us * 1e3) as u64;
+    let status_period_ns = (1e9 / d.status_rate_hz) as u64;
+
+    let dropped = Cell::new(0u64);
+    let mut sink = |e: Telemetry| {
+        if tx.try_send(e).is_err() {
+            dropped.set(dropped.get() + 1);
+        }
+    };
+    let published = Cell::new(0u64);
+    let mut steps = 0u64;
+    let mut next_status_ns = monotonic_ns();
+    let mut last_pose_ns = 0u64;
+
+    let publish = |core: &mut SafetyLoop, cmd: TorqueCommand, sink: &mut dyn FnMut(Telemetry)| -> anyhow::Result<()> {
+        let cmd = core.seal(cmd, monotonic_ns());
+        ports.commands.send(&cmd)?;
+        published.set(published.get() + 1);
+        sink(Telemetry::Command(cmd));
+        Ok(())
+    };
+
+    while !shutdown.load(Ordering::Relaxed) {
+        let now = monotonic_ns();
+        let wake_ns = core.next_wakeup_ns().min(next_status_ns);
+        let timeout = Duration::from_nanos(wake_ns.saturating_sub(now));
+        // Spin-then-block: busy-poll the subscriber from shortly before the next pose is
+        // expected, so a pose is picked up without a scheduler wake-up; block otherwise.
+        let expected_ns = last_pose_ns + frame_ns;
+        let spin = d.wait_strategy == WaitStrategy::SpinThenBlock
+            && last_pose_ns != 0
+            && now + spin_window_ns >= expected_ns
+            && now < expected_ns + spin_window_ns;
+        if spin {
+            while !ports.poses.has_samples()? && monotonic_ns() < (expected_ns + spin_window_ns).min(wake_ns) {
+                std::hint::spin_loop();
+            }
+            ports.poses.drain_events();
+        } else {
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |id| {
+                        if id.has_event_from(&guard) {
+                            ports.poses.drain_events();
+                        }
+                        CallbackProgression::Continue
+                    },
+                    timeout,
+                )
+                .map_err(|e| anyhow::anyhow!("waiting for poses: {e:?}"))?;
+        }
+
+        while let Some(fb) = ports.feedback.receive()? {
+            core.feedback(fb);
+        }
+        while let Some(pose) = ports.poses.receive()? {
+            let received = monotonic_ns();
+            last_pose_ns = received;
+            core.pose(&pose, received, &mut sink);
+        }
+        if let Some(cmd) = core.control(&mut sink) {
+            steps += 1;
+            if let Some(delay) = opts.inject_compute_delay.filter(|_| steps % opts.inject_every.max(1) == 0) {
+                let until = monotonic_ns() + delay.as_nanos() as u64;
+                while monotonic_ns() < until {
+                    std::hint::spin_loop();
+                }
+            }
+            publish(core, cmd, &mut sink)?;
+        }
+        if let Some(cmd) = core.timers(monotonic_ns(), &mut sink) {
+            publish(core, cmd, &mut sink)?;
+        }
+        let now = monotonic_ns();
+        if now >= next_status_ns {
+            next_status_ns = now + status_period_ns;
+            sink(Telemetry::Snapshot(snapshot(core, published.get(), dropped.get(), now)));
+        }
+    }
+    let cmd = core.shutdown(monotonic_ns(), &mut sink);
+    publish(core, cmd, &mut sink)?;
+    let last = snapshot(core, published.get(), dropped.get(), monotonic_ns());
+    sink(Telemetry::Snapshot(last));
+    Ok(last)
+}
+
+fn snapshot(core: &SafetyLoop, published: u64, dropped: u64, at_ns: u64) -> Snapshot {
+    Snapshot {
+        counters: *core.counters(),
+        commands_published: published,
+        telemetry_dropped: dropped,
+        mode: core.mode() as u8,
+        stop_reason: core.stop_reason() as u8,
+        at_ns,
+    }
+}

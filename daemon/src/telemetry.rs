@@ -1,0 +1,128 @@
+//! The telemetry thread: everything the real-time loop must not do itself. It logs transitions
+//! and rejections, records every command to `commands.csv` in the run directory, and publishes
+//! the status message with the loop's counters and compute-time percentiles.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crossbeam_channel::{Receiver, RecvTimeoutError};
+use ipc_types::clock::monotonic_ns;
+use ipc_types::messages::{CommandMode, DaemonStatus, Message, StopReason, TorqueCommand};
+use ipc_types::services::Ipc;
+
+use crate::safety::{Snapshot, Telemetry};
+
+/// Header of `commands.csv`, one row per published command.
+const CSV_HEADER: &str = "publish_time_ns,seq,mode,stop_reason,region,pose_frame,pose_capture_time_ns,\
+pose_receive_time_ns,compute_ns,tau_l,tau_r,h,V";
+
+fn mode_name(m: u8) -> &'static str {
+    match CommandMode::try_from(m) {
+        Ok(CommandMode::Track) => "TRACK",
+        Ok(CommandMode::Stop) => "STOP",
+        Ok(CommandMode::Hold) => "HOLD",
+        Err(_) => "?",
+    }
+}
+
+/// Runs until the channel is closed (the loop ended).
+pub fn spawn(
+    rx: Receiver<Telemetry>,
+    run_dir: Option<PathBuf>,
+    status_period: Duration,
+) -> std::io::Result<JoinHandle<anyhow::Result<()>>> {
+    std::thread::Builder::new().name("telemetry".into()).spawn(move || run(rx, run_dir, status_period))
+}
+
+fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duration) -> anyhow::Result<()> {
+    // Ports cannot move between threads: this thread has its own node for the status.
+    let ipc = Ipc::new("daemon-telemetry")?;
+    let status = ipc.sender::<DaemonStatus>()?;
+    let mut csv = match &run_dir {
+        Some(dir) => {
+            let mut w = BufWriter::new(File::create(dir.join("commands.csv"))?);
+            writeln!(w, "{CSV_HEADER}")?;
+            Some(w)
+        }
+        None => None,
+    };
+    let mut compute_ns: Vec<u64> = Vec::with_capacity(4096);
+    let mut seq = 0;
+    loop {
+        match rx.recv_timeout(status_period) {
+            Ok(Telemetry::Command(c)) => {
+                compute_ns.push(c.compute_ns);
+                if let Some(w) = csv.as_mut() {
+                    write_row(w, &c)?;
+                }
+            }
+            Ok(Telemetry::Rejected { frame, reason, at_ns }) => {
+                tracing::warn!(frame, reason = reason.name(), at_ns, "pose rejected");
+            }
+            Ok(Telemetry::Transition { from, to, reason, at_ns }) => {
+                tracing::info!(from = mode_name(from as u8), to = mode_name(to as u8), reason = reason.name(), at_ns, "mode");
+            }
+            Ok(Telemetry::Snapshot(s)) => {
+                seq += 1;
+                status.send(&status_message(&s, seq, &mut compute_ns))?;
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    if let Some(mut w) = csv {
+        w.flush()?;
+    }
+    Ok(())
+}
+
+fn write_row(w: &mut impl Write, c: &TorqueCommand) -> std::io::Result<()> {
+    let reason = StopReason::from_u8(c.stop_reason).map_or("?", StopReason::name);
+    writeln!(
+        w,
+        "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        c.publish_time_ns,
+        c.seq,
+        mode_name(c.mode),
+        reason,
+        c.region,
+        c.pose_frame,
+        c.pose_capture_time_ns,
+        c.pose_receive_time_ns,
+        c.compute_ns,
+        c.tau_l,
+        c.tau_r,
+        c.h,
+        c.v_lyap
+    )
+}
+
+/// The status message; compute-time percentiles over the commands since the last status.
+fn status_message(s: &Snapshot, seq: u64, compute_ns: &mut Vec<u64>) -> DaemonStatus {
+    compute_ns.sort_unstable();
+    let pct = |p: f64| compute_ns.get(((compute_ns.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0);
+    let msg = DaemonStatus {
+        layout_version: DaemonStatus::LAYOUT_VERSION,
+        mode: s.mode,
+        stop_reason: s.stop_reason,
+        seq,
+        time_ns: monotonic_ns(),
+        poses_accepted: s.counters.poses_accepted,
+        poses_rejected: s.counters.poses_rejected,
+        rejected_by_reason: s.counters.rejected_by_reason,
+        deadline_misses: s.counters.deadline_misses,
+        overruns: s.counters.overruns,
+        stop_events: s.counters.stop_events,
+        commands_published: s.commands_published,
+        telemetry_dropped: s.telemetry_dropped,
+        compute_p50_ns: pct(0.5),
+        compute_p99_ns: pct(0.99),
+        compute_max_ns: compute_ns.last().copied().unwrap_or(0),
+        ..Default::default()
+    };
+    compute_ns.clear();
+    msg
+}
