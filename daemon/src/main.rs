@@ -24,7 +24,7 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    let _log = ipc_types::process::init_logging();
+    let process = ipc_types::process::Process::start();
     let cli = Cli::parse();
     let scenario = Scenario::load(&cli.scenario)?;
     let kind: ControllerKind = scenario.daemon.controller.parse().map_err(anyhow::Error::msg)?;
@@ -32,7 +32,6 @@ fn main() -> anyhow::Result<()> {
     for refused in ipc_types::process::apply_realtime(rt.sched_fifo_priority, &rt.cpu_affinity, rt.mlockall) {
         tracing::warn!("real-time setting not applied: {refused}");
     }
-    let shutdown = ipc_types::process::shutdown_flag();
     let opts = Options {
         run_dir: cli.run_dir.clone(),
         inject_compute_delay: cli.inject_compute_delay_us.map(Duration::from_micros),
@@ -42,7 +41,7 @@ fn main() -> anyhow::Result<()> {
         tracing::warn!(?opts.inject_compute_delay, every = opts.inject_every, "FAULT INJECTION: compute delay");
     }
     tracing::info!(controller = %kind, scenario = %cli.scenario.display(), "daemon starting");
-    let summary = runtime::run(&scenario, kind, &opts, &shutdown)?;
+    let summary = runtime::run(&scenario, kind, &opts, &process.shutdown)?;
     tracing::info!(?summary, "daemon stopped");
     if let Some(dir) = &cli.run_dir {
         std::fs::write(dir.join("daemon.json"), serde_json::to_string_pretty(&summary)?)?;

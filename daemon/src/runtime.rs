@@ -1,6 +1,10 @@
 //! The real-time loop: wait for a pose, validate, control, publish, in one thread. It does not
 //! allocate, lock, block on I/O or log: everything it has to say goes to the telemetry thread
 //! through a bounded channel, and what does not fit is counted as dropped.
+//!
+//! It blocks on the pose listener until the next pose or its next deadline (the pose deadline,
+//! or the next repeated STOP), whichever comes first ([`Receiver::wait_until`]; why not an
+//! iceoryx2 WaitSet is measured there).
 
 use std::cell::Cell;
 use std::path::PathBuf;
@@ -8,7 +12,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
-use iceoryx2::prelude::*;
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{ActuatorFeedback, MocapPose, TorqueCommand};
 use ipc_types::services::{Ipc, Receiver, Sender};
@@ -29,7 +32,12 @@ pub struct Options {
 }
 
 /// Runs until `shutdown` is set; returns the final counters.
-pub fn run(scenario: &Scenario, kind: ControllerKind, opts: &Options, shutdown: &AtomicBool) -> anyhow::Result<Snapshot> {
+pub fn run(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    opts: &Options,
+    shutdown: &AtomicBool,
+) -> anyhow::Result<Snapshot> {
     let ipc = Ipc::new("daemon")?;
     let commands = ipc.sender::<TorqueCommand>().context("is another daemon running?")?;
     let poses = ipc.receiver::<MocapPose>()?;
@@ -37,10 +45,18 @@ pub fn run(scenario: &Scenario, kind: ControllerKind, opts: &Options, shutdown: 
 
     let d = &scenario.daemon;
     let (tx, rx) = crossbeam_channel::bounded(d.telemetry_capacity);
-    let telemetry = telemetry::spawn(rx, opts.run_dir.clone(), Duration::from_secs_f64(1.0 / d.status_rate_hz))?;
+    let telemetry =
+        telemetry::spawn(rx, opts.run_dir.clone(), Duration::from_secs_f64(1.0 / d.status_rate_hz))?;
 
     let mut core = SafetyLoop::new(scenario, kind);
-    let result = run_loop(&mut core, &Ports { commands: &commands, poses: &poses, feedback: &feedback }, scenario, opts, shutdown, &tx);
+    let result = run_loop(
+        &mut core,
+        &Ports { commands: &commands, poses: &poses, feedback: &feedback },
+        scenario,
+        opts,
+        shutdown,
+        &tx,
+    );
     drop(tx);
     telemetry.join().map_err(|_| anyhow::anyhow!("the telemetry thread panicked"))??;
     result
@@ -61,14 +77,6 @@ fn run_loop(
     tx: &crossbeam_channel::Sender<Telemetry>,
 ) -> anyhow::Result<Snapshot> {
     let d = &scenario.daemon;
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("creating the WaitSet: {e:?}"))?;
-    let pose_deadline = Duration::from_secs_f64(d.pose_deadline_ms * 1e-3);
-    let guard = waitset
-        .attach_deadline(ports.poses.listener(), pose_deadline)
-        .map_err(|e| anyhow::anyhow!("attaching the pose listener: {e:?}"))?;
     let frame_ns = (1e9 / scenario.timing.control_rate_hz) as u64;
     let spin_window_ns = (d.spin_window_us * 1e3) as u64;
     let status_period_ns = (1e9 / d.status_rate_hz) as u64;
@@ -84,18 +92,18 @@ fn run_loop(
     let mut next_status_ns = monotonic_ns();
     let mut last_pose_ns = 0u64;
 
-    let publish = |core: &mut SafetyLoop, cmd: TorqueCommand, sink: &mut dyn FnMut(Telemetry)| -> anyhow::Result<()> {
-        let cmd = core.seal(cmd, monotonic_ns());
-        ports.commands.send(&cmd)?;
-        published.set(published.get() + 1);
-        sink(Telemetry::Command(cmd));
-        Ok(())
-    };
+    let publish =
+        |core: &mut SafetyLoop, cmd: TorqueCommand, sink: &mut dyn FnMut(Telemetry)| -> anyhow::Result<()> {
+            let cmd = core.seal(cmd, monotonic_ns());
+            ports.commands.send(&cmd)?;
+            published.set(published.get() + 1);
+            sink(Telemetry::Command(cmd));
+            Ok(())
+        };
 
     while !shutdown.load(Ordering::Relaxed) {
         let now = monotonic_ns();
         let wake_ns = core.next_wakeup_ns().min(next_status_ns);
-        let timeout = Duration::from_nanos(wake_ns.saturating_sub(now));
         // Spin-then-block: busy-poll the subscriber from shortly before the next pose is
         // expected, so a pose is picked up without a scheduler wake-up; block otherwise.
         let expected_ns = last_pose_ns + frame_ns;
@@ -104,22 +112,13 @@ fn run_loop(
             && now + spin_window_ns >= expected_ns
             && now < expected_ns + spin_window_ns;
         if spin {
-            while !ports.poses.has_samples()? && monotonic_ns() < (expected_ns + spin_window_ns).min(wake_ns) {
+            while !ports.poses.has_samples()? && monotonic_ns() < (expected_ns + spin_window_ns).min(wake_ns)
+            {
                 std::hint::spin_loop();
             }
             ports.poses.drain_events();
         } else {
-            waitset
-                .wait_and_process_once_with_timeout(
-                    |id| {
-                        if id.has_event_from(&guard) {
-                            ports.poses.drain_events();
-                        }
-                        CallbackProgression::Continue
-                    },
-                    timeout,
-                )
-                .map_err(|e| anyhow::anyhow!("waiting for poses: {e:?}"))?;
+            ports.poses.wait_until(wake_ns)?;
         }
 
         while let Some(fb) = ports.feedback.receive()? {

@@ -7,8 +7,8 @@
 //! after `resume_after_valid_poses` consecutive cycles with a valid pose and fresh feedback.
 
 use ipc_types::messages::{
-    ActuatorFeedback, CommandMode, Message, MocapPose, REJECT_REASONS, RejectReason, StopReason, TorqueCommand,
-    quality,
+    ActuatorFeedback, CommandMode, Message, MocapPose, REJECT_REASONS, RejectReason, StopReason,
+    TorqueCommand, quality,
 };
 
 use crate::controller::transform::{WheelSpeeds, body_velocity};
@@ -60,8 +60,17 @@ pub struct Counters {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Telemetry {
     Command(TorqueCommand),
-    Rejected { frame: u64, reason: RejectReason, at_ns: u64 },
-    Transition { from: CommandMode, to: CommandMode, reason: StopReason, at_ns: u64 },
+    Rejected {
+        frame: u64,
+        reason: RejectReason,
+        at_ns: u64,
+    },
+    Transition {
+        from: CommandMode,
+        to: CommandMode,
+        reason: StopReason,
+        at_ns: u64,
+    },
     /// The loop's counters, sent at the status rate.
     Snapshot(Snapshot),
 }
@@ -257,7 +266,8 @@ impl SafetyLoop {
             self.valid_run = 0;
             self.enter_stop(StopReason::PoseTimeout, now_ns, sink);
         }
-        let repeat_due = self.mode == CommandMode::Stop && now_ns >= self.last_publish_ns + self.p.stop_repeat_ns;
+        let repeat_due =
+            self.mode == CommandMode::Stop && now_ns >= self.last_publish_ns + self.p.stop_repeat_ns;
         if std::mem::take(&mut self.stop_now) || repeat_due {
             return Some(self.stop_command(self.reason, None));
         }
@@ -311,7 +321,13 @@ impl SafetyLoop {
         }
     }
 
-    fn transition(&mut self, to: CommandMode, reason: StopReason, at_ns: u64, sink: &mut impl FnMut(Telemetry)) {
+    fn transition(
+        &mut self,
+        to: CommandMode,
+        reason: StopReason,
+        at_ns: u64,
+        sink: &mut impl FnMut(Telemetry),
+    ) {
         if self.mode != to || self.reason != reason {
             sink(Telemetry::Transition { from: self.mode, to, reason, at_ns });
             self.mode = to;

@@ -63,7 +63,13 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                 tracing::warn!(frame, reason = reason.name(), at_ns, "pose rejected");
             }
             Ok(Telemetry::Transition { from, to, reason, at_ns }) => {
-                tracing::info!(from = mode_name(from as u8), to = mode_name(to as u8), reason = reason.name(), at_ns, "mode");
+                tracing::info!(
+                    from = mode_name(from as u8),
+                    to = mode_name(to as u8),
+                    reason = reason.name(),
+                    at_ns,
+                    "mode"
+                );
             }
             Ok(Telemetry::Snapshot(s)) => {
                 seq += 1;
@@ -103,7 +109,8 @@ fn write_row(w: &mut impl Write, c: &TorqueCommand) -> std::io::Result<()> {
 /// The status message; compute-time percentiles over the commands since the last status.
 fn status_message(s: &Snapshot, seq: u64, compute_ns: &mut Vec<u64>) -> DaemonStatus {
     compute_ns.sort_unstable();
-    let pct = |p: f64| compute_ns.get(((compute_ns.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0);
+    let pct =
+        |p: f64| compute_ns.get(((compute_ns.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0);
     let msg = DaemonStatus {
         layout_version: DaemonStatus::LAYOUT_VERSION,
         mode: s.mode,

@@ -87,7 +87,9 @@ impl PoseValidator {
             let dt = (pose.capture_time_ns - last.capture_ns) as f64 * 1e-9;
             let moved = (pose.x - last.x).hypot(pose.y - last.y);
             let turned = wrap_to_pi(pose.yaw - last.yaw).abs();
-            if moved > l.max_speed_mps * dt + l.jump_margin_m || turned > l.max_yaw_rate_radps * dt + l.jump_margin_rad {
+            if moved > l.max_speed_mps * dt + l.jump_margin_m
+                || turned > l.max_yaw_rate_radps * dt + l.jump_margin_rad
+            {
                 return Err(RejectReason::Jump);
             }
         }
@@ -171,7 +173,10 @@ mod tests {
     fn from_the_future() {
         let tolerance = ms_to_ns(scenario::Daemon::default().future_tolerance_ms);
         assert_eq!(primed().check(&pose(11, NOW + tolerance, 0.0), NOW), Ok(()));
-        assert_eq!(primed().check(&pose(11, NOW + tolerance + 1, 0.0), NOW), Err(RejectReason::FromTheFuture));
+        assert_eq!(
+            primed().check(&pose(11, NOW + tolerance + 1, 0.0), NOW),
+            Err(RejectReason::FromTheFuture)
+        );
     }
 
     #[test]
@@ -194,7 +199,10 @@ mod tests {
 
     #[test]
     fn capture_time_going_backwards() {
-        assert_eq!(primed().check(&pose(11, NOW - 2 * FRAME_NS, 0.0), NOW), Err(RejectReason::TimeWentBackwards));
+        assert_eq!(
+            primed().check(&pose(11, NOW - 2 * FRAME_NS, 0.0), NOW),
+            Err(RejectReason::TimeWentBackwards)
+        );
     }
 
     #[test]

@@ -12,7 +12,7 @@
 //!   commands (a stale pose or command must never be replayed to a late subscriber), 1 for state
 //!   and status (a late subscriber gets the current value at once).
 //! - Each data topic has an event service `<topic>/event`; the publisher notifies after every
-//!   send so receivers block in a WaitSet instead of polling.
+//!   send so receivers block on the listener ([`Receiver::wait_until`]) instead of polling.
 
 use std::marker::PhantomData;
 
@@ -206,7 +206,7 @@ impl<T: Message> Sender<T> {
     }
 }
 
-/// Reads `T`; wait on [`Receiver::listener`] in a WaitSet.
+/// Reads `T`; block for the next one with [`Receiver::wait_until`].
 pub struct Receiver<T: Message> {
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Listener<ipc::Service>,
@@ -237,12 +237,37 @@ impl<T: Message> Receiver<T> {
         self.subscriber.has_samples().map_err(|e| fail(format!("polling {}", T::TOPIC))(&e))
     }
 
-    /// Waits up to `timeout` for a wake-up (for receivers outside a WaitSet).
-    pub fn wait(&self, timeout: std::time::Duration) -> Result<(), IpcError> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(|e| fail(format!("waiting on {}", T::TOPIC))(&e))
+    /// Blocks until a wake-up arrives or the absolute `CLOCK_MONOTONIC` time `deadline_ns`
+    /// passes; returns whether a wake-up came (pending wake-ups are consumed).
+    ///
+    /// This polls the listener's file descriptor (the one iceoryx2's WaitSet selects on) with a
+    /// nanosecond timeout. Measured here, a WaitSet rounds its timeout up to a whole millisecond
+    /// (a 700 us wait returned 366 us late at the median, `ppoll` 62 us, mostly timer slack) and
+    /// allocates on every wake-up; `Listener::timed_wait` returned 7.3 ms late.
+    pub fn wait_until(&self, deadline_ns: u64) -> Result<bool, IpcError> {
+        // SAFETY: the descriptor is owned by the listener, which outlives this call.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        loop {
+            let remaining = deadline_ns.saturating_sub(crate::clock::monotonic_ns());
+            let ts = libc::timespec {
+                tv_sec: (remaining / 1_000_000_000) as libc::time_t,
+                tv_nsec: (remaining % 1_000_000_000) as libc::c_long,
+            };
+            let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+            // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+            let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+            if rc > 0 {
+                self.drain_events();
+                return Ok(true);
+            }
+            if rc == 0 {
+                return Ok(false);
+            }
+            let err = std::io::Error::last_os_error();
+            if err.raw_os_error() != Some(libc::EINTR) {
+                return Err(IpcError { what: format!("waiting on {}", T::TOPIC), detail: err.to_string() });
+            }
+        }
     }
 }
 

@@ -1,7 +1,6 @@
 //! The shared service setup: one writer per topic, delivery with wake-up, readiness lookup.
 
-use std::time::Duration;
-
+use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{Message, TorqueCommand};
 use ipc_types::services::{self, Ipc, NAMESPACE_ENV};
 
@@ -25,9 +24,15 @@ fn one_writer_per_topic_and_messages_arrive_with_a_wake_up() {
         ..Default::default()
     };
     assert_eq!(sender.send(&msg).unwrap(), 1);
-    receiver.wait(Duration::from_secs(1)).unwrap();
+    let deadline = monotonic_ns() + 1_000_000_000;
+    assert!(receiver.wait_until(deadline).unwrap(), "no wake-up for a sent message");
+    assert!(monotonic_ns() < deadline);
     assert_eq!(receiver.receive().unwrap(), Some(msg));
     assert_eq!(receiver.receive().unwrap(), None);
+    // Nothing pending: the wait times out at its deadline, not before.
+    let deadline = monotonic_ns() + 2_000_000;
+    assert!(!receiver.wait_until(deadline).unwrap());
+    assert!(monotonic_ns() >= deadline);
 }
 
 #[test]

@@ -1,1 +1,5 @@
-//! Motion-capture bridge (filled in by the three-process issue).
+//! The motion-capture bridge: takes frames from a [`source::PoseSource`] at the capture rate,
+//! paced by absolute deadlines, and publishes them as [`ipc_types::messages::MocapPose`].
+
+pub mod bridge;
+pub mod source;

@@ -1,6 +1,8 @@
 //! The robot side: its dynamics (eq:6, eq:kinetics), the offline simulator that closes the loop
-//! with the controller in one process, and plots of the runs.
+//! with the controller in one process, plots of the runs, and the real-time plant that stands in
+//! for the motor drivers.
 
 pub mod dynamics;
 pub mod offline;
 pub mod plot;
+pub mod realtime;

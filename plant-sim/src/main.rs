@@ -1,5 +1,5 @@
 //! `plant-sim offline ...`: closed-loop simulation without transport; `plant-sim plot ...`: its
-//! figures.
+//! figures; `plant-sim run ...`: the real-time plant.
 
 use std::path::PathBuf;
 use std::str::FromStr;
@@ -32,6 +32,15 @@ enum Command {
         /// Writes one row per control tick.
         #[arg(long)]
         csv: Option<PathBuf>,
+    },
+    /// The real-time plant: integrates the robot against the clock, applies commands on arrival,
+    /// publishes ground truth and wheel feedback, brakes on its own when commands stop.
+    Run {
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Where to write plant.json.
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
     },
     /// Renders the paper's figures (path, polar coordinates, diagnostics) as PNGs.
     Plot {
@@ -71,6 +80,12 @@ impl FromStr for Controllers {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
+        Command::Run { scenario, run_dir } => {
+            let process = ipc_types::process::Process::start();
+            let s = Scenario::load(&scenario)?;
+            let summary = plant_sim::realtime::run(&s, run_dir.as_ref(), &process.shutdown)?;
+            tracing::info!(?summary, "plant stopped");
+        }
         Command::Offline { scenario, controller, duration, csv } => {
             let s = Scenario::load(&scenario)?;
             let records = offline::simulate(&s, controller, duration);

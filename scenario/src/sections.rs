@@ -268,7 +268,9 @@ impl Default for Plant {
 impl Plant {
     pub(crate) fn validate(&self, s: &str) -> Check {
         positive(s, "rate_hz", self.rate_hz)?;
-        require(self.rate_hz <= 20_000.0, s, "rate_hz", || format!("must be <= 20000, got {}", self.rate_hz))?;
+        require(self.rate_hz <= 20_000.0, s, "rate_hz", || {
+            format!("must be <= 20000, got {}", self.rate_hz)
+        })?;
         positive(s, "watchdog_timeout_ms", self.watchdog_timeout_ms)?;
         positive(s, "brake_gain_per_s", self.brake_gain_per_s)?;
         positive(s, "brake_torque_nm", self.brake_torque_nm)?;
@@ -373,9 +375,12 @@ impl Default for Daemon {
 
 impl Daemon {
     pub(crate) fn validate(&self, s: &str) -> Check {
-        require(["nominal", "clf-qp", "clf-cbf-qp"].contains(&self.controller.as_str()), s, "controller", || {
-            format!("must be nominal, clf-qp or clf-cbf-qp, got {:?}", self.controller)
-        })?;
+        require(
+            ["nominal", "clf-qp", "clf-cbf-qp"].contains(&self.controller.as_str()),
+            s,
+            "controller",
+            || format!("must be nominal, clf-qp or clf-cbf-qp, got {:?}", self.controller),
+        )?;
         positive(s, "pose_deadline_ms", self.pose_deadline_ms)?;
         positive(s, "stop_repeat_ms", self.stop_repeat_ms)?;
         positive(s, "pose_max_age_ms", self.pose_max_age_ms)?;
@@ -384,7 +389,9 @@ impl Daemon {
         positive(s, "max_yaw_rate_radps", self.max_yaw_rate_radps)?;
         non_negative(s, "jump_margin_m", self.jump_margin_m)?;
         non_negative(s, "jump_margin_rad", self.jump_margin_rad)?;
-        require(self.max_consecutive_rejections >= 1, s, "max_consecutive_rejections", || "must be >= 1".into())?;
+        require(self.max_consecutive_rejections >= 1, s, "max_consecutive_rejections", || {
+            "must be >= 1".into()
+        })?;
         require(self.resume_after_valid_poses >= 1, s, "resume_after_valid_poses", || "must be >= 1".into())?;
         positive(s, "feedback_max_age_ms", self.feedback_max_age_ms)?;
         positive(s, "compute_budget_us", self.compute_budget_us)?;

@@ -1,0 +1,114 @@
+//! The publishing loop: frame `n` is captured at `start + n / rate` (absolute deadlines: no
+//! drift) and published `latency` later.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use ipc_types::clock::{monotonic_ns, sleep_until_ns};
+use ipc_types::messages::{Message, MocapPose, quality};
+use ipc_types::services::Sender;
+use serde::Serialize;
+
+use crate::source::PoseSource;
+
+/// The stream's record, written to `mocap.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct BridgeSummary {
+    pub stream_id: u64,
+    pub frames_published: u64,
+    /// Frames the source had no pose for (simulated losses, not tracked).
+    pub frames_without_pose: u64,
+    /// Frames skipped because the bridge woke more than a frame late (e.g. it was stopped).
+    pub frames_skipped_late: u64,
+    /// How late publications were against their deadline [us]: p50, p99, max.
+    pub lateness_p50_us: f64,
+    pub lateness_p99_us: f64,
+    pub lateness_max_us: f64,
+}
+
+pub struct Pacing {
+    pub rate_hz: f64,
+    pub latency_ns: u64,
+    pub body_id: u32,
+}
+
+impl Pacing {
+    /// Capture instant of frame `n` after `start`: computed from `n`, never accumulated, so the
+    /// stream does not drift even though 1/330 s is not a whole number of nanoseconds.
+    fn capture_ns(&self, start: u64, n: u64) -> u64 {
+        start + (n as f64 * 1e9 / self.rate_hz).round() as u64
+    }
+}
+
+/// Publishes until `shutdown`, then sends an end-of-stream frame so the daemon knows the silence
+/// that follows is not a fault.
+pub fn run(
+    source: &mut dyn PoseSource,
+    poses: &Sender<MocapPose>,
+    pacing: &Pacing,
+    shutdown: &AtomicBool,
+) -> anyhow::Result<BridgeSummary> {
+    // A fresh stream id per run: frame numbers restart, and the daemon must know they may.
+    let stream_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
+    let mut summary = BridgeSummary { stream_id, ..Default::default() };
+    let mut lateness_ns: Vec<u64> = Vec::with_capacity(1 << 16);
+    let frame_ns = (1e9 / pacing.rate_hz) as u64;
+    let start = monotonic_ns() + frame_ns;
+    let mut frame: u64 = 0;
+    let mut last_capture = 0;
+    while !shutdown.load(Ordering::Relaxed) {
+        let capture = pacing.capture_ns(start, frame);
+        let due = capture + pacing.latency_ns;
+        sleep_until_ns(due);
+        let now = monotonic_ns();
+        if now > due + frame_ns {
+            // Woken more than a frame late: those frames were never captured in time.
+            let behind = (now - due) / frame_ns;
+            summary.frames_skipped_late += behind;
+            frame += behind;
+            continue;
+        }
+        lateness_ns.push(now - due);
+        last_capture = capture;
+        match source.capture(capture)? {
+            Some(p) => {
+                poses.send(&MocapPose {
+                    layout_version: MocapPose::LAYOUT_VERSION,
+                    body_id: pacing.body_id,
+                    stream_id,
+                    frame,
+                    capture_time_ns: capture,
+                    publish_time_ns: monotonic_ns(),
+                    x: p.x,
+                    y: p.y,
+                    z: p.z,
+                    yaw: p.yaw,
+                    quality: quality::VALID,
+                    ..Default::default()
+                })?;
+                summary.frames_published += 1;
+            }
+            None => summary.frames_without_pose += 1,
+        }
+        frame += 1;
+    }
+    poses.send(&MocapPose {
+        layout_version: MocapPose::LAYOUT_VERSION,
+        body_id: pacing.body_id,
+        stream_id,
+        frame,
+        capture_time_ns: last_capture,
+        publish_time_ns: monotonic_ns(),
+        quality: quality::END_OF_STREAM,
+        ..Default::default()
+    })?;
+    lateness_ns.sort_unstable();
+    let pct = |p: f64| {
+        lateness_ns
+            .get(((lateness_ns.len().max(1) - 1) as f64 * p).round() as usize)
+            .map_or(0.0, |&v| v as f64 * 1e-3)
+    };
+    summary.lateness_p50_us = pct(0.5);
+    summary.lateness_p99_us = pct(0.99);
+    summary.lateness_max_us = pct(1.0);
+    Ok(summary)
+}

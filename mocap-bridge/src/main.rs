@@ -1,0 +1,44 @@
+//! `mocap-bridge --scenario FILE [--run-dir DIR]`: publishes the robot pose at the capture rate.
+
+use std::path::PathBuf;
+
+use clap::Parser;
+use ipc_types::messages::PlantState;
+use ipc_types::services::Ipc;
+use mocap_bridge::bridge::{self, Pacing};
+use mocap_bridge::source::SimSource;
+use scenario::{MocapSource, Scenario};
+
+#[derive(Parser)]
+#[command(version, about = "Publishes the robot pose at the motion-capture rate")]
+struct Cli {
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Where to write mocap.json.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+}
+
+fn main() -> anyhow::Result<()> {
+    let process = ipc_types::process::Process::start();
+    let cli = Cli::parse();
+    let scenario = Scenario::load(&cli.scenario)?;
+    let ipc = Ipc::new("mocap-bridge")?;
+    let poses = ipc.sender()?;
+    let m = &scenario.mocap;
+    let mut source = match m.source {
+        MocapSource::Sim => SimSource::new(ipc.receiver::<PlantState>()?, m),
+    };
+    let pacing = Pacing {
+        rate_hz: scenario.timing.control_rate_hz,
+        latency_ns: (m.latency_ms * 1e6).round() as u64,
+        body_id: m.body_id,
+    };
+    tracing::info!(rate_hz = scenario.timing.control_rate_hz, source = ?m.source, "mocap bridge publishing");
+    let summary = bridge::run(&mut source, &poses, &pacing, &process.shutdown)?;
+    tracing::info!(?summary, "mocap bridge stopped");
+    if let Some(dir) = &cli.run_dir {
+        std::fs::write(dir.join("mocap.json"), serde_json::to_string_pretty(&summary)?)?;
+    }
+    Ok(())
+}

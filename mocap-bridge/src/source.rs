@@ -1,0 +1,70 @@
+//! Where poses come from. A source is asked for the pose at a capture instant; the simulated
+//! source reads the plant's ground truth, a VRPN or replay source would read a mocap system or
+//! a recording behind the same interface.
+
+use ipc_types::messages::PlantState;
+use ipc_types::services::{IpcError, Receiver};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand_distr::{Distribution, Normal};
+
+/// A pose as a motion-capture system reports it: world frame, yaw in (-pi, pi].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawPose {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub yaw: f64,
+}
+
+/// A source of poses.
+pub trait PoseSource {
+    /// The pose captured at `capture_ns` (CLOCK_MONOTONIC), or `None` if this frame has none
+    /// (lost, not tracked, no data yet).
+    fn capture(&mut self, capture_ns: u64) -> Result<Option<RawPose>, IpcError>;
+}
+
+/// The plant's ground truth seen through a motion-capture noise model: Gaussian position and
+/// yaw noise, and independently lost frames, all from a seeded generator.
+pub struct SimSource {
+    truth: Receiver<PlantState>,
+    latest: Option<PlantState>,
+    rng: StdRng,
+    position_noise: Normal<f64>,
+    yaw_noise: Normal<f64>,
+    drop_probability: f64,
+}
+
+impl SimSource {
+    pub fn new(truth: Receiver<PlantState>, m: &scenario::Mocap) -> Self {
+        Self {
+            truth,
+            latest: None,
+            rng: StdRng::seed_from_u64(m.seed),
+            position_noise: Normal::new(0.0, m.position_noise_m).expect("validated: finite, >= 0"),
+            yaw_noise: Normal::new(0.0, m.yaw_noise_rad).expect("validated: finite, >= 0"),
+            drop_probability: m.drop_probability,
+        }
+    }
+}
+
+impl PoseSource for SimSource {
+    fn capture(&mut self, capture_ns: u64) -> Result<Option<RawPose>, IpcError> {
+        while let Some(s) = self.truth.receive()? {
+            self.latest = Some(s);
+        }
+        let Some(s) = self.latest else { return Ok(None) };
+        if rand::Rng::random_bool(&mut self.rng, self.drop_probability) {
+            return Ok(None);
+        }
+        // The truth is sampled at the plant's rate; carry it to the capture instant along the
+        // unicycle (midpoint heading: second order in the sub-millisecond gap).
+        let dt = (capture_ns as f64 - s.time_ns as f64) * 1e-9;
+        let heading = s.theta + 0.5 * s.omega * dt;
+        let x = s.x + s.v * heading.cos() * dt + self.position_noise.sample(&mut self.rng);
+        let y = s.y + s.v * heading.sin() * dt + self.position_noise.sample(&mut self.rng);
+        let theta = s.theta + s.omega * dt + self.yaw_noise.sample(&mut self.rng);
+        // Reported like a mocap system: the heading on the circle, not unwrapped.
+        Ok(Some(RawPose { x, y, z: 0.0, yaw: theta.sin().atan2(theta.cos()) }))
+    }
+}

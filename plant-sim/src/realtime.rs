@@ -1,0 +1,323 @@
+//! The plant in real time: the robot integrated against the wall clock, standing in for the
+//! motor drivers. It applies each command the instant it arrives (integrating up to that
+//! instant, then switching), brakes on STOP and HOLD, and brakes on its own when no valid
+//! command arrives within its watchdog timeout: a dead, frozen or lying daemon leaves the robot
+//! at rest.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use daemon::controller::transform::{Torques, brake, wheel_speeds};
+use ipc_types::clock::monotonic_ns;
+use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, PlantState, TorqueCommand};
+use ipc_types::services::Ipc;
+use scenario::Scenario;
+use serde::Serialize;
+
+use crate::dynamics::{Plant, State};
+
+/// What the motors do until the next command or tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Drive {
+    mode: PlantMode,
+    /// Commanded torques (TRACK only).
+    torques: Torques,
+}
+
+/// Accepts or refuses a command on arrival.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandCheck {
+    pub max_age_ns: u64,
+    /// Clock tolerance for a publish time slightly ahead of the plant's clock.
+    pub future_tolerance_ns: u64,
+}
+
+/// Why a command was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    Layout,
+    UnknownMode(u8),
+    NonFiniteTorque,
+    TooOld,
+    FromTheFuture,
+    /// Published no later than the last accepted command.
+    OutOfOrder,
+}
+
+impl CommandCheck {
+    pub fn check(
+        &self,
+        cmd: &TorqueCommand,
+        last_publish_ns: u64,
+        now_ns: u64,
+    ) -> Result<CommandMode, Refusal> {
+        if cmd.layout_version != TorqueCommand::LAYOUT_VERSION {
+            return Err(Refusal::Layout);
+        }
+        let mode = CommandMode::try_from(cmd.mode).map_err(Refusal::UnknownMode)?;
+        if mode == CommandMode::Track && !(cmd.tau_l.is_finite() && cmd.tau_r.is_finite()) {
+            return Err(Refusal::NonFiniteTorque);
+        }
+        if cmd.publish_time_ns > now_ns + self.future_tolerance_ns {
+            return Err(Refusal::FromTheFuture);
+        }
+        if now_ns.saturating_sub(cmd.publish_time_ns) > self.max_age_ns {
+            return Err(Refusal::TooOld);
+        }
+        // Publish times, not sequence numbers: a restarted daemon counts from 1 again.
+        if cmd.publish_time_ns <= last_publish_ns {
+            return Err(Refusal::OutOfOrder);
+        }
+        Ok(mode)
+    }
+}
+
+/// The run's outcome, written to `plant.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlantSummary {
+    pub final_x: f64,
+    pub final_y: f64,
+    pub final_theta: f64,
+    pub final_v: f64,
+    pub final_omega: f64,
+    /// Distance to the goal at the end [m].
+    pub final_rho_m: f64,
+    /// Least distance of the robot's centre to any obstacle boundary over the run [m]; negative
+    /// means it went inside.
+    pub min_obstacle_clearance_m: f64,
+    pub commands_accepted: u64,
+    pub commands_rejected: u64,
+    pub watchdog_trips: u64,
+    /// Integrator ticks that started later than one tick period behind schedule.
+    pub late_ticks: u64,
+    /// How late ticks started against their schedule [us]: p50, p99, max.
+    pub tick_lateness_p50_us: f64,
+    pub tick_lateness_p99_us: f64,
+    pub tick_lateness_max_us: f64,
+    pub ticks: u64,
+}
+
+/// Runs until `shutdown` is set.
+pub fn run(
+    scenario: &Scenario,
+    run_dir: Option<&PathBuf>,
+    shutdown: &AtomicBool,
+) -> anyhow::Result<PlantSummary> {
+    let ipc = Ipc::new("plant-sim")?;
+    let truth = ipc.sender::<PlantState>()?;
+    let feedback = ipc.sender::<ActuatorFeedback>()?;
+    let commands = ipc.receiver::<TorqueCommand>()?;
+    let p = &scenario.plant;
+    let plant = Plant::new(scenario);
+    let check =
+        CommandCheck { max_age_ns: (p.command_max_age_ms * 1e6) as u64, future_tolerance_ns: 1_000_000 };
+    let watchdog_ns = (p.watchdog_timeout_ms * 1e6) as u64;
+    let tick_ns = (1e9 / p.rate_hz).round() as u64;
+    let max_substep = scenario.timing.max_substep_s;
+    // The braking law at the current velocities, within the motors' limits.
+    let brake_now = |s: &State| brake(&plant.robot, s.v, s.omega, p.brake_gain_per_s, p.brake_torque_nm);
+
+    let start_ns = monotonic_ns();
+    let mut state = State::from_initial(&scenario.initial);
+    let mut state_ns = start_ns;
+    let mut drive = Drive { mode: PlantMode::Idle, torques: Torques::default() };
+    let mut applied = plant.applied(brake_now(&state));
+    let mut last_accepted_publish_ns = 0u64;
+    let mut last_accepted_arrival_ns = 0u64;
+    let mut last_command_seq = 0u64;
+    let mut summary = PlantSummary {
+        final_x: 0.0,
+        final_y: 0.0,
+        final_theta: 0.0,
+        final_v: 0.0,
+        final_omega: 0.0,
+        final_rho_m: 0.0,
+        min_obstacle_clearance_m: f64::INFINITY,
+        commands_accepted: 0,
+        commands_rejected: 0,
+        watchdog_trips: 0,
+        late_ticks: 0,
+        tick_lateness_p50_us: 0.0,
+        tick_lateness_p99_us: 0.0,
+        tick_lateness_max_us: 0.0,
+        ticks: 0,
+    };
+    let mut lateness = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+    let mut k: u64 = 1;
+    tracing::info!(rate_hz = p.rate_hz, watchdog_ms = p.watchdog_timeout_ms, "plant running");
+
+    while !shutdown.load(Ordering::Relaxed) {
+        let tick_at = start_ns + k * tick_ns;
+        commands.wait_until(tick_at)?;
+
+        while let Some(cmd) = commands.receive()? {
+            let arrival = monotonic_ns();
+            // Up to the arrival with the old torque, then switch.
+            state = plant.advance(&state, applied, (arrival - state_ns) as f64 * 1e-9, max_substep);
+            state_ns = arrival;
+            match check.check(&cmd, last_accepted_publish_ns, arrival) {
+                Ok(mode) => {
+                    summary.commands_accepted += 1;
+                    last_accepted_publish_ns = cmd.publish_time_ns;
+                    last_accepted_arrival_ns = arrival;
+                    last_command_seq = cmd.seq;
+                    let next = match mode {
+                        CommandMode::Track => Drive {
+                            mode: PlantMode::Track,
+                            torques: Torques { left: cmd.tau_l, right: cmd.tau_r },
+                        },
+                        CommandMode::Stop | CommandMode::Hold => {
+                            Drive { mode: PlantMode::Brake, torques: Torques::default() }
+                        }
+                    };
+                    if drive.mode == PlantMode::Watchdog {
+                        tracing::warn!("valid commands again: watchdog released");
+                    }
+                    drive = next;
+                }
+                Err(refusal) => {
+                    summary.commands_rejected += 1;
+                    tracing::warn!(?refusal, seq = cmd.seq, "command refused");
+                }
+            }
+            applied = plant.applied(drive_torques(&drive, &state, &brake_now));
+        }
+
+        let now = monotonic_ns();
+        if now < tick_at {
+            continue;
+        }
+        // The tick: integrate to its instant (or to now, if the process was held up), check the
+        // watchdog, publish.
+        lateness.saturating_record((now - tick_at).max(1));
+        if now > tick_at + tick_ns {
+            summary.late_ticks += 1;
+            k = (now - start_ns) / tick_ns;
+        }
+        let at = start_ns + k * tick_ns;
+        state = plant.advance(&state, applied, at.saturating_sub(state_ns) as f64 * 1e-9, max_substep);
+        state_ns = state_ns.max(at);
+        k += 1;
+        summary.ticks += 1;
+
+        let silent_for = state_ns.saturating_sub(last_accepted_arrival_ns.max(start_ns));
+        // Before the first command the plant is idle, which already brakes.
+        let commanded = matches!(drive.mode, PlantMode::Track | PlantMode::Brake);
+        if commanded && silent_for > watchdog_ns {
+            summary.watchdog_trips += 1;
+            tracing::warn!(silent_ms = silent_for as f64 * 1e-6, "no valid command: watchdog brakes");
+            drive = Drive { mode: PlantMode::Watchdog, torques: Torques::default() };
+        }
+        applied = plant.applied(drive_torques(&drive, &state, &brake_now));
+
+        for o in &scenario.obstacles {
+            let clearance = (state.x - o.x_m).hypot(state.y - o.y_m) - o.radius_m;
+            summary.min_obstacle_clearance_m = summary.min_obstacle_clearance_m.min(clearance);
+        }
+        let wheels = wheel_speeds(&plant.robot, state.v, state.omega);
+        truth.send(&PlantState {
+            layout_version: PlantState::LAYOUT_VERSION,
+            seq: summary.ticks,
+            time_ns: state_ns,
+            x: state.x,
+            y: state.y,
+            theta: state.theta,
+            v: state.v,
+            omega: state.omega,
+            ..Default::default()
+        })?;
+        feedback.send(&ActuatorFeedback {
+            layout_version: ActuatorFeedback::LAYOUT_VERSION,
+            plant_mode: drive.mode as u8,
+            watchdog_tripped: (drive.mode == PlantMode::Watchdog) as u8,
+            seq: summary.ticks,
+            time_ns: state_ns,
+            last_command_seq,
+            last_command_receive_ns: last_accepted_arrival_ns,
+            commands_rejected: summary.commands_rejected,
+            wheel_speed_l: wheels.left,
+            wheel_speed_r: wheels.right,
+            v: state.v,
+            omega: state.omega,
+            applied_tau_l: applied.left,
+            applied_tau_r: applied.right,
+            ..Default::default()
+        })?;
+    }
+
+    summary.tick_lateness_p50_us = lateness.value_at_quantile(0.5) as f64 * 1e-3;
+    summary.tick_lateness_p99_us = lateness.value_at_quantile(0.99) as f64 * 1e-3;
+    summary.tick_lateness_max_us = lateness.max() as f64 * 1e-3;
+    let g = &scenario.goal;
+    summary.final_x = state.x;
+    summary.final_y = state.y;
+    summary.final_theta = state.theta;
+    summary.final_v = state.v;
+    summary.final_omega = state.omega;
+    summary.final_rho_m = (state.x - g.x_m).hypot(state.y - g.y_m);
+    if let Some(dir) = run_dir {
+        std::fs::write(dir.join("plant.json"), serde_json::to_string_pretty(&summary)?)?;
+    }
+    Ok(summary)
+}
+
+/// The torque the motor drivers aim for: the command in TRACK, the braking law otherwise.
+fn drive_torques(drive: &Drive, state: &State, brake_now: &impl Fn(&State) -> Torques) -> Torques {
+    match drive.mode {
+        PlantMode::Track => drive.torques,
+        PlantMode::Idle | PlantMode::Brake | PlantMode::Watchdog => brake_now(state),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NOW: u64 = 5_000_000_000;
+
+    fn check() -> CommandCheck {
+        CommandCheck { max_age_ns: 20_000_000, future_tolerance_ns: 1_000_000 }
+    }
+
+    fn cmd(mode: u8, tau: f64, publish: u64) -> TorqueCommand {
+        TorqueCommand {
+            layout_version: TorqueCommand::LAYOUT_VERSION,
+            mode,
+            publish_time_ns: publish,
+            tau_l: tau,
+            tau_r: tau,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_fresh_track_command_is_accepted() {
+        assert_eq!(check().check(&cmd(0, 0.1, NOW - 1000), 0, NOW), Ok(CommandMode::Track));
+    }
+
+    #[test]
+    fn unknown_mode_is_refused() {
+        assert_eq!(check().check(&cmd(7, 0.1, NOW), 0, NOW), Err(Refusal::UnknownMode(7)));
+    }
+
+    #[test]
+    fn non_finite_torque_is_refused_in_track_but_stop_needs_none() {
+        assert_eq!(check().check(&cmd(0, f64::NAN, NOW), 0, NOW), Err(Refusal::NonFiniteTorque));
+        assert_eq!(check().check(&cmd(0, f64::INFINITY, NOW), 0, NOW), Err(Refusal::NonFiniteTorque));
+        assert_eq!(check().check(&cmd(1, f64::NAN, NOW), 0, NOW), Ok(CommandMode::Stop));
+    }
+
+    #[test]
+    fn old_future_and_out_of_order_commands_are_refused() {
+        assert_eq!(check().check(&cmd(0, 0.0, NOW - 20_000_001), 0, NOW), Err(Refusal::TooOld));
+        assert_eq!(check().check(&cmd(0, 0.0, NOW + 1_000_001), 0, NOW), Err(Refusal::FromTheFuture));
+        assert_eq!(check().check(&cmd(0, 0.0, NOW - 10), NOW - 10, NOW), Err(Refusal::OutOfOrder));
+    }
+
+    #[test]
+    fn wrong_layout_is_refused() {
+        let mut c = cmd(0, 0.0, NOW);
+        c.layout_version = 2;
+        assert_eq!(check().check(&c, 0, NOW), Err(Refusal::Layout));
+    }
+}
