@@ -1,0 +1,149 @@
+#!/usr/bin/env bash
+# Runs the system: plant-sim, daemon and mocap-bridge on one scenario, each started only once the
+# previous one is ready (its services exist), watched, restarted per the scenario's policy, and
+# stopped in reverse order on Ctrl-C, SIGTERM or the end of --duration. Writes RUN_DIR/summary.json.
+#
+#   ./supervise.sh [--scenario FILE] [--duration SECONDS] [--run-dir DIR]
+#
+# Each process logs to RUN_DIR/<name>.log (RUST_LOG filters). ROBOT_IPC_NAMESPACE selects the
+# iceoryx2 namespace (default "robot"), so two systems on one host do not see each other.
+set -euo pipefail
+
+cd "$(dirname "$0")"
+scenario=scenarios/paper-experiment.toml
+duration=""
+run_dir=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --scenario) scenario="$2"; shift 2 ;;
+    --duration) duration="$2"; shift 2 ;;
+    --run-dir) run_dir="$2"; shift 2 ;;
+    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    *) echo "supervise.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+  esac
+done
+if [ -n "$duration" ] && ! [[ "$duration" =~ ^[0-9]+([.][0-9]+)?$ ]]; then
+  echo "supervise.sh: --duration must be a number of seconds, got '$duration'" >&2; exit 2
+fi
+
+log() { echo "[supervise $(date +%H:%M:%S)] $*"; }
+
+cargo build --release --workspace --bins --quiet
+bin=target/release
+tool=$bin/robot-tool
+
+# The scenario is validated before anything starts; its policies drive the watch loop.
+policies=$("$tool" policies --scenario "$scenario")
+policy() { awk -v k="$1" '$1 == k { print $2 }' <<<"$policies"; }
+max_restarts=$(policy max_restarts)
+ready_timeout=$(policy ready_timeout_s)
+
+run_dir=${run_dir:-runs/$(date +%Y%m%d-%H%M%S)}
+mkdir -p "$run_dir"
+export ROBOT_IPC_NAMESPACE=${ROBOT_IPC_NAMESPACE:-robot}
+log "scenario $scenario, run directory $run_dir, namespace $ROBOT_IPC_NAMESPACE"
+
+# Whatever a previously killed run left behind goes through iceoryx2's dead-node API.
+"$tool" cleanup >>"$run_dir/supervisor.log"
+
+names=(plant-sim daemon mocap-bridge)
+declare -A pid status restarts ready_topic command
+ready_topic=([plant-sim]=robot/plant/truth [daemon]=robot/daemon/command [mocap-bridge]=robot/mocap/pose)
+command=(
+  [plant-sim]="$bin/plant-sim run --scenario $scenario --run-dir $run_dir"
+  [daemon]="$bin/daemon --scenario $scenario --run-dir $run_dir"
+  [mocap-bridge]="$bin/mocap-bridge --scenario $scenario --run-dir $run_dir"
+)
+for n in "${names[@]}"; do restarts[$n]=0; done
+
+# Starts a process in its own session (Ctrl-C reaches only the supervisor, which then stops the
+# processes in order) and waits until its service exists.
+start() {
+  local n=$1
+  # shellcheck disable=SC2086
+  setsid ${command[$n]} >>"$run_dir/$n.log" 2>&1 &
+  pid[$n]=$!
+  local waited=0
+  until "$tool" wait-ready "${ready_topic[$n]}" --timeout 0.2 2>/dev/null; do
+    if ! kill -0 "${pid[$n]}" 2>/dev/null; then
+      wait "${pid[$n]}" && status[$n]=0 || status[$n]=$?
+      log "$n exited (status ${status[$n]}) before it was ready; see $run_dir/$n.log"
+      tail -n 5 "$run_dir/$n.log" >&2
+      return 1
+    fi
+    waited=$((waited + 1))
+    if [ "$waited" -gt "$(awk -v t="$ready_timeout" 'BEGIN { print int(t / 0.2) }')" ]; then
+      log "$n not ready within $ready_timeout s"
+      return 1
+    fi
+  done
+  log "$n ready (pid ${pid[$n]})"
+}
+
+# Stops one process: SIGTERM, then SIGKILL after 5 s.
+stop() {
+  local n=$1 p=${pid[$n]:-}
+  [ -n "$p" ] || return 0
+  if kill -0 "$p" 2>/dev/null; then
+    kill -TERM "$p" 2>/dev/null || true
+    for _ in $(seq 50); do kill -0 "$p" 2>/dev/null || break; sleep 0.1; done
+    if kill -0 "$p" 2>/dev/null; then
+      log "$n did not stop within 5 s: SIGKILL"
+      kill -KILL "$p" 2>/dev/null || true
+    fi
+  fi
+  if [ -z "${status[$n]:-}" ]; then
+    wait "$p" && status[$n]=0 || status[$n]=$?
+  fi
+  pid[$n]=""
+}
+
+finish() {
+  trap - INT TERM
+  for n in mocap-bridge daemon plant-sim; do stop "$n"; done
+  "$tool" cleanup >>"$run_dir/supervisor.log" 2>&1 || log "cleanup of dead nodes failed"
+  "$tool" leftovers >>"$run_dir/supervisor.log" 2>&1 || log "iceoryx2 resources remain (see $run_dir/supervisor.log)"
+  local exits=()
+  for n in "${names[@]}"; do exits+=("$n=${status[$n]:-255}:${restarts[$n]}"); done
+  "$tool" summary --run-dir "$run_dir" --exit "${exits[@]}"
+  local rc=0
+  for n in "${names[@]}"; do [ "${status[$n]:-255}" = 0 ] || rc=1; done
+  exit "$rc"
+}
+
+stopping=0
+trap 'stopping=1' INT TERM
+
+for n in "${names[@]}"; do
+  if ! start "$n"; then finish; fi
+done
+log "all processes ready${duration:+, running for $duration s}"
+
+started=$(date +%s.%N)
+while [ "$stopping" = 0 ]; do
+  sleep 0.1
+  if [ -n "$duration" ] && awk -v s="$started" -v d="$duration" -v now="$(date +%s.%N)" 'BEGIN { exit !(now - s >= d) }'; then
+    log "duration reached"
+    break
+  fi
+  for n in "${names[@]}"; do
+    p=${pid[$n]}
+    [ -n "$p" ] && ! kill -0 "$p" 2>/dev/null || continue
+    wait "$p" && code=0 || code=$?
+    pid[$n]=""
+    log "$n exited with status $code"
+    if [ "$(policy "$n")" = on-failure ] && [ "$code" != 0 ] && [ "${restarts[$n]}" -lt "$max_restarts" ]; then
+      restarts[$n]=$((restarts[$n] + 1))
+      "$tool" cleanup >>"$run_dir/supervisor.log"
+      log "restarting $n (restart ${restarts[$n]} of $max_restarts)"
+      start "$n" || { status[$n]=$code; stopping=1; }
+    else
+      status[$n]=$code
+      log "$n is not restarted (policy $(policy "$n")); stopping the run"
+      # Give the plant's watchdog time to bring the robot to rest before the run ends.
+      sleep 1
+      stopping=1
+    fi
+  done
+done
+finish

@@ -1,0 +1,88 @@
+//! `robot-tool`: small commands around the running system.
+
+mod echo;
+mod nodes;
+mod summary;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(version, about = "Look at what travels, wait for readiness, clean up, summarise a run")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Prints every message of a topic as it arrives (like `ros2 topic echo`).
+    Echo {
+        /// pose, command, feedback, truth or status (or the full service name).
+        topic: String,
+        /// Stop after this many messages.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Print only every n-th message.
+        #[arg(long, default_value_t = 1)]
+        every: u64,
+    },
+    /// Lists the services and nodes of the namespace.
+    List,
+    /// Waits until a topic's service exists (a process is ready when its services exist).
+    WaitReady {
+        topic: String,
+        #[arg(long, default_value_t = 20.0)]
+        timeout: f64,
+    },
+    /// Removes what dead processes left behind, through iceoryx2's dead-node API.
+    Cleanup,
+    /// Fails if any node or service of the namespace remains (after a clean stop there is none).
+    Leftovers,
+    /// Validates a scenario and prints the supervisor's policies, one `key value` per line.
+    Policies {
+        #[arg(long)]
+        scenario: PathBuf,
+    },
+    /// Combines the processes' reports in a run directory into summary.json.
+    Summary {
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// `name=status[:restarts]` per process, e.g. `daemon=0 plant-sim=0 mocap-bridge=143:1`.
+        #[arg(long = "exit", num_args = 1..)]
+        exits: Vec<String>,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Echo { topic, count, every } => echo::run(&topic, count, every),
+        Command::List => nodes::list(),
+        Command::WaitReady { topic, timeout } => {
+            let config = ipc_types::services::config()?;
+            let name = echo::service_of(&topic)?;
+            let start = Instant::now();
+            while !ipc_types::services::service_exists(&config, name)? {
+                if start.elapsed() > Duration::from_secs_f64(timeout) {
+                    anyhow::bail!("{name} did not appear within {timeout} s");
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            Ok(())
+        }
+        Command::Cleanup => nodes::cleanup(),
+        Command::Leftovers => nodes::leftovers(),
+        Command::Policies { scenario } => {
+            let s = scenario::Scenario::load(&scenario)?.supervisor;
+            println!("mocap-bridge {}", s.restart_mocap_bridge.name());
+            println!("daemon {}", s.restart_daemon.name());
+            println!("plant-sim {}", s.restart_plant.name());
+            println!("max_restarts {}", s.max_restarts);
+            println!("ready_timeout_s {}", s.ready_timeout_s);
+            Ok(())
+        }
+        Command::Summary { run_dir, exits } => summary::run(&run_dir, &exits),
+    }
+}
