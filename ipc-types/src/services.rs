@@ -98,7 +98,15 @@ impl Ipc {
     /// Creates the node. Signal handling is left to the process (ctrlc), so iceoryx2 installs no
     /// handlers of its own. Creating a node also removes what dead nodes left behind.
     pub fn new(node_name: &str) -> Result<Self, IpcError> {
-        let config = config()?;
+        Self::with_config(node_name, config()?)
+    }
+
+    /// A node in a given namespace, whatever the environment says (test harnesses).
+    pub fn in_namespace(node_name: &str, namespace: &str) -> Result<Self, IpcError> {
+        Self::with_config(node_name, config_for(namespace)?)
+    }
+
+    fn with_config(node_name: &str, config: Config) -> Result<Self, IpcError> {
         let node = NodeBuilder::new()
             .name(&NodeName::new(node_name).map_err(|e| fail(format!("node name {node_name}"))(&e))?)
             .config(&config)

@@ -1,3 +1,4 @@
 //! Shared pieces of the oracles, system tests and benchmarks.
 
 pub mod qp_oracle;
+pub mod system;

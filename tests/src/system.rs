@@ -1,0 +1,283 @@
+//! A harness for tests that run the real processes: build them, start them in their own iceoryx2
+//! namespace, record what travels, signal them, and check what they leave behind.
+//!
+//! Tests that use it must hold [`serial`] for their whole run: on two cores, two systems at once
+//! would measure each other.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use ipc_types::clock::monotonic_ns;
+use ipc_types::messages::{ActuatorFeedback, DaemonStatus, MocapPose, PlantState, TorqueCommand};
+use ipc_types::services::{self, Ipc, NAMESPACE_ENV};
+
+/// One system test at a time, across the test binary.
+pub fn serial() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// The workspace root.
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ is inside the workspace").to_path_buf()
+}
+
+/// The release binaries, built once per test run (`cargo test` builds only test targets).
+pub fn bins() -> &'static Path {
+    static BINS: OnceLock<PathBuf> = OnceLock::new();
+    BINS.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args(["build", "--release", "--workspace", "--bins", "--quiet"])
+            .current_dir(workspace())
+            .status()
+            .expect("running cargo build");
+        assert!(status.success(), "building the binaries failed");
+        workspace().join("target/release")
+    })
+}
+
+/// A running process of the system.
+pub struct Proc {
+    pub name: String,
+    child: Option<Child>,
+    status: Option<ExitStatus>,
+}
+
+impl Proc {
+    /// The process id while it runs (never 0: `kill(0, ..)` would signal the test itself).
+    pub fn pid(&self) -> Option<i32> {
+        self.child.as_ref().map(|c| c.id() as i32)
+    }
+
+    /// Sends `sig`; nothing if the process has been waited for already.
+    pub fn signal(&self, sig: i32) {
+        if let Some(pid) = self.pid() {
+            // SAFETY: plain kill(2) on our own, not yet reaped, child.
+            unsafe { libc::kill(pid, sig) };
+        }
+    }
+
+    pub fn is_running(&mut self) -> bool {
+        self.child.as_mut().is_some_and(|c| c.try_wait().ok().flatten().is_none())
+    }
+
+    /// Waits for the exit; SIGKILL after `timeout`. Waiting again returns the same status.
+    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        if let Some(status) = self.status {
+            return status;
+        }
+        let child = self.child.as_mut().expect("a process that was never started");
+        let start = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().expect("try_wait") {
+                self.child = None;
+                self.status = Some(status);
+                return status;
+            }
+            if start.elapsed() > timeout {
+                let _ = child.kill();
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// A namespace and a run directory of one test.
+pub struct Harness {
+    pub namespace: String,
+    pub dir: PathBuf,
+}
+
+impl Harness {
+    pub fn new(test: &str) -> Self {
+        let namespace = format!("t{}-{}", std::process::id(), test).chars().take(32).collect::<String>();
+        let dir = std::env::temp_dir().join(format!("robot-tests-{namespace}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("creating the run directory");
+        Self { namespace, dir }
+    }
+
+    /// Starts a binary of the workspace in the namespace, stderr and stdout to `dir/name.log`.
+    pub fn spawn(&self, name: &str, bin: &str, args: &[&str]) -> Proc {
+        let log = std::fs::File::create(self.dir.join(format!("{name}.log"))).expect("log file");
+        let child = Command::new(bins().join(bin))
+            .args(args)
+            .env(NAMESPACE_ENV, &self.namespace)
+            .current_dir(workspace())
+            .stdout(log.try_clone().expect("log"))
+            .stderr(log)
+            .stdin(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {bin}: {e}"));
+        Proc { name: name.to_string(), child: Some(child), status: None }
+    }
+
+    /// Waits until `topic`'s service exists.
+    pub fn wait_ready(&self, topic: &str) {
+        let config = services::config_for(&self.namespace).unwrap();
+        let start = Instant::now();
+        while !services::service_exists(&config, topic).unwrap() {
+            assert!(start.elapsed() < Duration::from_secs(20), "{topic} never appeared");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// plant-sim, daemon and mocap-bridge in that order, each once the previous one is ready.
+    pub fn start_system(&self, scenario: &Path) -> System {
+        let scenario = scenario.to_str().unwrap();
+        let dir = self.dir.to_str().unwrap();
+        let plant = self.spawn("plant-sim", "plant-sim", &["run", "--scenario", scenario, "--run-dir", dir]);
+        self.wait_ready("robot/plant/truth");
+        let daemon = self.spawn("daemon", "daemon", &["--scenario", scenario, "--run-dir", dir]);
+        self.wait_ready("robot/daemon/command");
+        let bridge = self.spawn("mocap-bridge", "mocap-bridge", &["--scenario", scenario, "--run-dir", dir]);
+        self.wait_ready("robot/mocap/pose");
+        System { plant, daemon, bridge }
+    }
+
+    pub fn record(&self) -> Recorder {
+        Recorder::start(&self.namespace)
+    }
+
+    /// Nodes and services left in the namespace.
+    pub fn leftovers(&self) -> Vec<String> {
+        let config = services::config_for(&self.namespace).unwrap();
+        let mut left = Vec::new();
+        Node::<ipc::Service>::list(&config, |state| {
+            left.push(format!("node {state:?}"));
+            CallbackProgression::Continue
+        })
+        .unwrap();
+        ipc::Service::list(&config, |svc| {
+            left.push(format!("service {}", svc.static_details.name()));
+            CallbackProgression::Continue
+        })
+        .unwrap();
+        left
+    }
+
+    /// Removes what SIGKILLed processes left, through iceoryx2's dead-node API.
+    pub fn clean_dead_nodes(&self) {
+        let config = services::config_for(&self.namespace).unwrap();
+        Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Dead(view) = state {
+                let _ = view.try_remove_stale_resources();
+            }
+            CallbackProgression::Continue
+        })
+        .unwrap();
+    }
+
+    pub fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join(format!("{name}.log"))).unwrap_or_default()
+    }
+}
+
+impl Drop for Harness {
+    fn drop(&mut self) {
+        self.clean_dead_nodes();
+    }
+}
+
+/// The three processes.
+pub struct System {
+    pub plant: Proc,
+    pub daemon: Proc,
+    pub bridge: Proc,
+}
+
+impl System {
+    /// SIGTERM in reverse order; returns the exit statuses (bridge, daemon, plant).
+    pub fn stop(mut self) -> [ExitStatus; 3] {
+        let mut out = Vec::new();
+        for p in [&mut self.bridge, &mut self.daemon, &mut self.plant] {
+            p.signal(libc::SIGTERM);
+            out.push(p.wait(Duration::from_secs(10)));
+        }
+        [out[0], out[1], out[2]]
+    }
+}
+
+/// Everything that travelled, each with the time the recorder took it.
+#[derive(Debug, Default, Clone)]
+pub struct Recording {
+    pub poses: Vec<(u64, MocapPose)>,
+    pub commands: Vec<(u64, TorqueCommand)>,
+    pub truth: Vec<(u64, PlantState)>,
+    pub feedback: Vec<(u64, ActuatorFeedback)>,
+    pub status: Vec<(u64, DaemonStatus)>,
+}
+
+/// Records every topic from a thread of the test process.
+pub struct Recorder {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<Recording>,
+}
+
+impl Recorder {
+    pub fn start(namespace: &str) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let namespace = namespace.to_string();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let handle = std::thread::spawn(move || {
+            let ipc = Ipc::in_namespace("test-recorder", &namespace).unwrap();
+            let poses = ipc.receiver::<MocapPose>().unwrap();
+            let commands = ipc.receiver::<TorqueCommand>().unwrap();
+            let truth = ipc.receiver::<PlantState>().unwrap();
+            let feedback = ipc.receiver::<ActuatorFeedback>().unwrap();
+            let status = ipc.receiver::<DaemonStatus>().unwrap();
+            ready_tx.send(()).unwrap();
+            let mut rec = Recording::default();
+            while !flag.load(Ordering::Relaxed) {
+                // Wake on commands, at least every millisecond for the 1 kHz plant topics.
+                commands.wait_until(monotonic_ns() + 1_000_000).unwrap();
+                let now = monotonic_ns();
+                while let Some(m) = poses.receive().unwrap() {
+                    rec.poses.push((now, m));
+                }
+                while let Some(m) = commands.receive().unwrap() {
+                    rec.commands.push((now, m));
+                }
+                while let Some(m) = truth.receive().unwrap() {
+                    rec.truth.push((now, m));
+                }
+                while let Some(m) = feedback.receive().unwrap() {
+                    rec.feedback.push((now, m));
+                }
+                while let Some(m) = status.receive().unwrap() {
+                    rec.status.push((now, m));
+                }
+            }
+            rec
+        });
+        ready_rx.recv().expect("the recorder did not start");
+        Self { stop, handle }
+    }
+
+    pub fn finish(self) -> Recording {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.join().expect("the recorder panicked")
+    }
+}
+
+/// Reads a JSON report a process wrote into the run directory.
+pub fn report(dir: &Path, name: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join(name)).unwrap_or_else(|e| panic!("reading {name}: {e}"));
+    serde_json::from_str(&text).unwrap()
+}
