@@ -38,6 +38,18 @@ pub fn run(
     opts: &Options,
     shutdown: &AtomicBool,
 ) -> anyhow::Result<Snapshot> {
+    run_observed(scenario, kind, opts, shutdown, &mut |_| {})
+}
+
+/// [`run`], calling `after_cycle(commands_published)` on the loop's thread at the end of every
+/// wake-up (the allocation test counts there).
+pub fn run_observed(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    opts: &Options,
+    shutdown: &AtomicBool,
+    after_cycle: &mut dyn FnMut(u64),
+) -> anyhow::Result<Snapshot> {
     let ipc = Ipc::new("daemon")?;
     let commands = ipc.sender::<TorqueCommand>().context("is another daemon running?")?;
     let poses = ipc.receiver::<MocapPose>()?;
@@ -49,14 +61,8 @@ pub fn run(
         telemetry::spawn(rx, opts.run_dir.clone(), Duration::from_secs_f64(1.0 / d.status_rate_hz))?;
 
     let mut core = SafetyLoop::new(scenario, kind);
-    let result = run_loop(
-        &mut core,
-        &Ports { commands: &commands, poses: &poses, feedback: &feedback },
-        scenario,
-        opts,
-        shutdown,
-        &tx,
-    );
+    let ports = Ports { commands: &commands, poses: &poses, feedback: &feedback };
+    let result = run_loop(&mut core, &ports, scenario, opts, shutdown, &tx, after_cycle);
     drop(tx);
     telemetry.join().map_err(|_| anyhow::anyhow!("the telemetry thread panicked"))??;
     result
@@ -75,6 +81,7 @@ fn run_loop(
     opts: &Options,
     shutdown: &AtomicBool,
     tx: &crossbeam_channel::Sender<Telemetry>,
+    after_cycle: &mut dyn FnMut(u64),
 ) -> anyhow::Result<Snapshot> {
     let d = &scenario.daemon;
     let frame_ns = (1e9 / scenario.timing.control_rate_hz) as u64;
@@ -147,6 +154,7 @@ fn run_loop(
             next_status_ns = now + status_period_ns;
             sink(Telemetry::Snapshot(snapshot(core, published.get(), dropped.get(), now)));
         }
+        after_cycle(published.get());
     }
     let cmd = core.shutdown(monotonic_ns(), &mut sink);
     publish(core, cmd, &mut sink)?;

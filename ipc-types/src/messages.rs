@@ -7,23 +7,26 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+use crate::services::Qos;
+
 /// A message type with its identity on the wire.
 pub trait Message: ZeroCopySend + Copy + std::fmt::Debug + Default + 'static {
     /// Bumped whenever a field changes; a receiver rejects any other value.
     const LAYOUT_VERSION: u32;
     /// The topic it travels on (see [`crate::services`]).
     const TOPIC: &'static str;
-    fn layout_version(&self) -> u32;
+    /// Its quality of service, the same for every process that opens the topic.
+    const QOS: Qos;
 }
 
+/// Declares a type's topic and QoS: buffer depth and history (see [`crate::services`] for why).
+#[macro_export]
 macro_rules! message {
-    ($t:ty, $version:expr, $topic:expr) => {
-        impl Message for $t {
+    ($t:ty, version $version:expr, topic $topic:expr, buffer $buffer:expr, history $history:expr) => {
+        impl $crate::messages::Message for $t {
             const LAYOUT_VERSION: u32 = $version;
             const TOPIC: &'static str = $topic;
-            fn layout_version(&self) -> u32 {
-                self.layout_version
-            }
+            const QOS: $crate::services::Qos = $crate::services::Qos::new($buffer, $history);
         }
     };
 }
@@ -60,7 +63,7 @@ pub struct MocapPose {
     pub quality: u32,
     pub _reserved: u32,
 }
-message!(MocapPose, 1, "robot/mocap/pose");
+message!(MocapPose, version 1, topic "robot/mocap/pose", buffer 8, history 0);
 
 /// What the daemon asks of the motors.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -180,7 +183,7 @@ pub struct TorqueCommand {
     /// CLF value `V` (NaN in the hold law and in STOP).
     pub v_lyap: f64,
 }
-message!(TorqueCommand, 1, "robot/daemon/command");
+message!(TorqueCommand, version 1, topic "robot/daemon/command", buffer 8, history 0);
 
 /// What the plant's motors are doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -231,7 +234,7 @@ pub struct ActuatorFeedback {
     pub applied_tau_l: f64,
     pub applied_tau_r: f64,
 }
-message!(ActuatorFeedback, 1, "robot/plant/feedback");
+message!(ActuatorFeedback, version 1, topic "robot/plant/feedback", buffer 4, history 1);
 
 /// The simulated robot's true state (plant -> simulated mocap source, evaluation).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
@@ -250,7 +253,7 @@ pub struct PlantState {
     pub v: f64,
     pub omega: f64,
 }
-message!(PlantState, 1, "robot/plant/truth");
+message!(PlantState, version 1, topic "robot/plant/truth", buffer 4, history 1);
 
 /// Number of [`RejectReason`]s, the length of [`DaemonStatus::rejected_by_reason`].
 pub const REJECT_REASONS: usize = 9;
@@ -336,4 +339,4 @@ pub struct DaemonStatus {
     pub compute_p99_ns: u64,
     pub compute_max_ns: u64,
 }
-message!(DaemonStatus, 1, "robot/daemon/status");
+message!(DaemonStatus, version 1, topic "robot/daemon/status", buffer 4, history 1);

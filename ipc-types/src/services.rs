@@ -2,7 +2,7 @@
 //!
 //! iceoryx2 checks an opener's settings against the creator's (the creator's win; an opener's are
 //! minimums, and safe overflow must match), so every process must ask for the same values: they
-//! come from [`Qos::of`] and nowhere else. Choices, against iceoryx2's defaults:
+//! come from the message type's [`Message::QOS`] and nowhere else. Choices, against iceoryx2's defaults:
 //! - `max_publishers(1)` everywhere: one writer per topic; a second daemon cannot publish
 //!   commands (its publisher is refused while the first lives).
 //! - Safe overflow on: a slow or dead subscriber never blocks a publisher (the real-time loop
@@ -22,7 +22,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use crate::messages::{ActuatorFeedback, DaemonStatus, Message, MocapPose, PlantState, TorqueCommand};
+use crate::messages::Message;
 
 /// Environment variable naming the iceoryx2 namespace (the file prefix of every resource), so
 /// that separate systems on one host (a test next to a demo) never see each other.
@@ -42,7 +42,7 @@ fn fail(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcErro
     move |e| IpcError { what, detail: format!("{e:?}") }
 }
 
-/// Quality of service of one topic.
+/// Quality of service of one topic, declared with its message type ([`crate::message!`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
     pub buffer: usize,
@@ -52,15 +52,8 @@ pub struct Qos {
 }
 
 impl Qos {
-    pub fn of<T: Message>() -> Qos {
-        let (buffer, history) = match T::TOPIC {
-            t if t == MocapPose::TOPIC => (8, 0),
-            t if t == TorqueCommand::TOPIC => (8, 0),
-            t if t == ActuatorFeedback::TOPIC => (4, 1),
-            t if t == PlantState::TOPIC => (4, 1),
-            t if t == DaemonStatus::TOPIC => (4, 1),
-            other => panic!("no QoS declared for topic {other}"),
-        };
+    /// Room for the processes, the telemetry node, a recorder and a few `robot-tool echo`s.
+    pub const fn new(buffer: usize, history: usize) -> Self {
         Qos { buffer, history, max_subscribers: 8, max_nodes: 16 }
     }
 }
@@ -128,7 +121,7 @@ impl Ipc {
         &self,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
     {
-        let q = Qos::of::<T>();
+        let q = T::QOS;
         self.node
             .service_builder(&service_name(T::TOPIC)?)
             .publish_subscribe::<T>()
@@ -145,7 +138,7 @@ impl Ipc {
     fn event_service<T: Message>(
         &self,
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
-        let q = Qos::of::<T>();
+        let q = T::QOS;
         let name = event_topic(T::TOPIC);
         self.node
             .service_builder(&service_name(&name)?)

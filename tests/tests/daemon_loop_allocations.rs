@@ -1,0 +1,131 @@
+//! The daemon's real-time loop, running for real against the real plant and mocap bridge (all
+//! three as threads of this test, over iceoryx2), must not allocate once warmed up. A counting
+//! global allocator counts per thread; the loop's own thread reads its count after every cycle.
+//!
+//! Measured: iceoryx2 0.10's `Publisher` allocates once per sample it loans (an `Rc` for the
+//! sample's shared state, `SampleMutUninit::new`), so every published command costs exactly
+//! that one small allocation; everything else in the loop (receive, notify, listener, `ppoll`,
+//! validation, the controller, the telemetry channel) allocates nothing. The test pins both.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use daemon::controller::ControllerKind;
+use ipc_types::messages::PlantState;
+use ipc_types::services::{Ipc, NAMESPACE_ENV};
+use mocap_bridge::bridge::{self, Pacing};
+use mocap_bridge::source::SimSource;
+use scenario::Scenario;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations of `n` sends on the calling thread, after one warm-up send.
+fn allocations_per_send() -> u64 {
+    let ipc = Ipc::new("send-probe").unwrap();
+    let tx = ipc.sender::<ipc_types::messages::DaemonStatus>().unwrap();
+    tx.send(&Default::default()).unwrap();
+    let before = ALLOCATIONS.with(|a| a.get());
+    for _ in 0..100 {
+        tx.send(&Default::default()).unwrap();
+    }
+    (ALLOCATIONS.with(|a| a.get()) - before) / 100
+}
+
+#[test]
+fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
+    // SAFETY: the only test of this binary; set before any thread reads it.
+    unsafe { std::env::set_var(NAMESPACE_ENV, format!("alloc-{}", std::process::id())) };
+    let per_send = std::thread::spawn(allocations_per_send).join().unwrap();
+    let scenario =
+        Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-experiment.toml")).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_daemon = Arc::new(AtomicBool::new(false));
+
+    let plant = {
+        let (s, stop) = (scenario.clone(), stop.clone());
+        std::thread::spawn(move || plant_sim::realtime::run(&s, None, &stop).unwrap())
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let daemon = {
+        let (s, stop) = (scenario.clone(), stop_daemon.clone());
+        std::thread::spawn(move || {
+            const WARM_UP: u64 = 300;
+            let mut cycles = 0u64;
+            let (mut at_warm_up, mut at_last) = ((0, 0), (0, 0));
+            let mut observe = |published: u64| {
+                cycles += 1;
+                let now = (ALLOCATIONS.with(|a| a.get()), published);
+                if cycles == WARM_UP {
+                    at_warm_up = now;
+                }
+                at_last = now;
+            };
+            let snapshot = daemon::runtime::run_observed(
+                &s,
+                ControllerKind::ClfCbfQp,
+                &Default::default(),
+                &stop,
+                &mut observe,
+            )
+            .unwrap();
+            (cycles, at_warm_up, at_last, snapshot)
+        })
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let bridge = {
+        let (s, stop) = (scenario.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let ipc = Ipc::new("mocap-bridge").unwrap();
+            let poses = ipc.sender().unwrap();
+            let mut source = SimSource::new(ipc.receiver::<PlantState>().unwrap(), &s.mocap);
+            let pacing = Pacing { rate_hz: s.timing.control_rate_hz, latency_ns: 0, body_id: 1 };
+            bridge::run(&mut source, &poses, &pacing, &stop).unwrap()
+        })
+    };
+
+    std::thread::sleep(Duration::from_secs(4));
+    stop_daemon.store(true, Ordering::Relaxed);
+    let (cycles, (a0, p0), (a1, p1), snapshot) = daemon.join().unwrap();
+    stop.store(true, Ordering::Relaxed);
+    bridge.join().unwrap();
+    plant.join().unwrap();
+
+    let (allocations, published) = (a1 - a0, p1 - p0);
+    println!(
+        "{cycles} cycles; after warm-up: {allocations} allocations for {published} commands published; \
+         a bare iceoryx2 send allocates {per_send} time(s)"
+    );
+    assert!(
+        snapshot.counters.poses_accepted > 1000 && published > 1000,
+        "the loop barely ran: {cycles} cycles"
+    );
+    assert_eq!(
+        allocations,
+        published * per_send,
+        "the loop allocated beyond what iceoryx2's publisher does ({per_send} per send)"
+    );
+}
