@@ -21,12 +21,18 @@ struct Cli {
     inject_compute_delay_us: Option<u64>,
     #[arg(long, default_value_t = 1)]
     inject_every: u64,
+    /// Overrides `daemon.wait_strategy` of the scenario: block or spin-then-block.
+    #[arg(long)]
+    wait_strategy: Option<scenario::WaitStrategy>,
 }
 
 fn main() -> anyhow::Result<()> {
     let process = ipc_types::process::Process::start();
     let cli = Cli::parse();
-    let scenario = Scenario::load(&cli.scenario)?;
+    let mut scenario = Scenario::load(&cli.scenario)?;
+    if let Some(w) = cli.wait_strategy {
+        scenario.daemon.wait_strategy = w;
+    }
     let kind: ControllerKind = scenario.daemon.controller.parse().map_err(anyhow::Error::msg)?;
     let rt = &scenario.daemon.realtime;
     for refused in ipc_types::process::apply_realtime(rt.sched_fifo_priority, &rt.cpu_affinity, rt.mlockall) {

@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
-use ipc_types::clock::monotonic_ns;
+use ipc_types::clock::{monotonic_ns, spin_then_block};
 use ipc_types::messages::{ActuatorFeedback, MocapPose, TorqueCommand};
 use ipc_types::services::{Ipc, Receiver, Sender};
 use scenario::{Scenario, WaitStrategy};
@@ -109,32 +109,31 @@ fn run_loop(
         };
 
     while !shutdown.load(Ordering::Relaxed) {
-        let now = monotonic_ns();
         let wake_ns = core.next_wakeup_ns().min(next_status_ns);
-        // Spin-then-block: busy-poll the subscriber from shortly before the next pose is
-        // expected, so a pose is picked up without a scheduler wake-up; block otherwise.
-        let expected_ns = last_pose_ns + frame_ns;
-        let spin = d.wait_strategy == WaitStrategy::SpinThenBlock
-            && last_pose_ns != 0
-            && now + spin_window_ns >= expected_ns
-            && now < expected_ns + spin_window_ns;
-        if spin {
-            while !ports.poses.has_samples()? && monotonic_ns() < (expected_ns + spin_window_ns).min(wake_ns)
-            {
-                std::hint::spin_loop();
-            }
+        // Spin-then-block: busy-poll the subscriber in a window around the next pose's expected
+        // arrival, so it is picked up without a scheduler wake-up; block otherwise.
+        if d.wait_strategy == WaitStrategy::SpinThenBlock && last_pose_ns != 0 {
+            let expected_ns = last_pose_ns + frame_ns;
+            spin_then_block(
+                |t| ports.poses.wait_until(t),
+                || ports.poses.has_samples(),
+                expected_ns.saturating_sub(spin_window_ns),
+                expected_ns + spin_window_ns,
+                wake_ns,
+            )?;
             ports.poses.drain_events();
         } else {
             ports.poses.wait_until(wake_ns)?;
         }
 
-        while let Some(fb) = ports.feedback.receive()? {
-            core.feedback(fb);
-        }
+        // Poses first: their receive time is taken before anything else delays it.
         while let Some(pose) = ports.poses.receive()? {
             let received = monotonic_ns();
             last_pose_ns = received;
             core.pose(&pose, received, &mut sink);
+        }
+        while let Some(fb) = ports.feedback.receive()? {
+            core.feedback(fb);
         }
         if let Some(cmd) = core.control(&mut sink) {
             steps += 1;

@@ -227,6 +227,7 @@ impl SafetyLoop {
             seq: self.seq,
             pose_frame: pose.frame,
             pose_capture_time_ns: pose.capture_time_ns,
+            pose_publish_time_ns: pose.publish_time_ns,
             pose_receive_time_ns: received,
             tau_l: out.torques.left,
             tau_r: out.torques.right,
@@ -294,7 +295,8 @@ impl SafetyLoop {
 
     fn stop_command(&mut self, reason: StopReason, pose: Option<(&MocapPose, u64)>) -> TorqueCommand {
         self.seq += 1;
-        let (frame, capture, received) = pose.map_or((0, 0, 0), |(p, r)| (p.frame, p.capture_time_ns, r));
+        let (frame, capture, published, received) =
+            pose.map_or((0, 0, 0, 0), |(p, r)| (p.frame, p.capture_time_ns, p.publish_time_ns, r));
         TorqueCommand {
             layout_version: TorqueCommand::LAYOUT_VERSION,
             mode: CommandMode::Stop as u8,
@@ -303,6 +305,7 @@ impl SafetyLoop {
             seq: self.seq,
             pose_frame: frame,
             pose_capture_time_ns: capture,
+            pose_publish_time_ns: published,
             pose_receive_time_ns: received,
             h: f64::NAN,
             v_lyap: f64::NAN,

@@ -16,8 +16,8 @@ use ipc_types::services::Ipc;
 use crate::safety::{Snapshot, Telemetry};
 
 /// Header of `commands.csv`, one row per published command.
-const CSV_HEADER: &str = "publish_time_ns,seq,mode,stop_reason,region,pose_frame,pose_capture_time_ns,\
-pose_receive_time_ns,compute_ns,tau_l,tau_r,h,V";
+pub const CSV_HEADER: &str = "publish_time_ns,seq,mode,stop_reason,region,pose_frame,pose_capture_time_ns,\
+pose_publish_time_ns,pose_receive_time_ns,compute_ns,tau_l,tau_r,h,V";
 
 fn mode_name(m: u8) -> &'static str {
     match CommandMode::try_from(m) {
@@ -89,7 +89,7 @@ fn write_row(w: &mut impl Write, c: &TorqueCommand) -> std::io::Result<()> {
     let reason = StopReason::from_u8(c.stop_reason).map_or("?", StopReason::name);
     writeln!(
         w,
-        "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         c.publish_time_ns,
         c.seq,
         mode_name(c.mode),
@@ -97,6 +97,7 @@ fn write_row(w: &mut impl Write, c: &TorqueCommand) -> std::io::Result<()> {
         c.region,
         c.pose_frame,
         c.pose_capture_time_ns,
+        c.pose_publish_time_ns,
         c.pose_receive_time_ns,
         c.compute_ns,
         c.tau_l,

@@ -25,6 +25,63 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     {}
 }
 
+/// Sleeps until `spin_ns` before `deadline_ns`, then busy-waits to it: the kernel's wake-up
+/// latency (here p99 about 240 us) lands inside the spin instead of after the deadline, at the
+/// cost of up to `spin_ns` of CPU per deadline. `spin_ns = 0` is [`sleep_until_ns`].
+pub fn sleep_then_spin_until_ns(deadline_ns: u64, spin_ns: u64) {
+    sleep_until_ns(deadline_ns.saturating_sub(spin_ns));
+    while monotonic_ns() < deadline_ns {
+        std::hint::spin_loop();
+    }
+}
+
+/// The spin-then-block wait: block until `spin_from` (or until `block` reports data), then
+/// busy-poll `ready` until `spin_until`, then block until `deadline`. A message expected inside
+/// the spin window is then picked up without a scheduler wake-up. `block(t)` blocks until data
+/// or `t` and returns whether data came; `ready()` polls without blocking.
+pub fn spin_then_block<E>(
+    mut block: impl FnMut(u64) -> Result<bool, E>,
+    mut ready: impl FnMut() -> Result<bool, E>,
+    spin_from: u64,
+    spin_until: u64,
+    deadline: u64,
+) -> Result<(), E> {
+    if monotonic_ns() < spin_from && block(spin_from.min(deadline))? {
+        return Ok(());
+    }
+    while monotonic_ns() < spin_until.min(deadline) {
+        if ready()? {
+            return Ok(());
+        }
+        std::hint::spin_loop();
+    }
+    block(deadline).map(|_| ())
+}
+
+/// Blocks until `fd` is readable or the absolute `CLOCK_MONOTONIC` time `deadline_ns` passes;
+/// returns whether it became readable. `ppoll` with a nanosecond timeout, retried on EINTR.
+pub fn wait_readable_until(fd: i32, deadline_ns: u64) -> std::io::Result<bool> {
+    loop {
+        let remaining = deadline_ns.saturating_sub(monotonic_ns());
+        let ts = libc::timespec {
+            tv_sec: (remaining / 1_000_000_000) as libc::time_t,
+            tv_nsec: (remaining % 1_000_000_000) as libc::c_long,
+        };
+        let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+        match unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) } {
+            0 => return Ok(false),
+            n if n > 0 => return Ok(true),
+            _ => {
+                let err = std::io::Error::last_os_error();
+                if err.raw_os_error() != Some(libc::EINTR) {
+                    return Err(err);
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -155,7 +155,7 @@ impl StopReason {
 /// One wheel-torque command (daemon -> plant).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("robot::TorqueCommand.v1")]
+#[type_name("robot::TorqueCommand.v2")]
 pub struct TorqueCommand {
     pub layout_version: u32,
     /// [`CommandMode`].
@@ -171,6 +171,8 @@ pub struct TorqueCommand {
     pub pose_frame: u64,
     /// That pose's capture time.
     pub pose_capture_time_ns: u64,
+    /// When the bridge published that pose.
+    pub pose_publish_time_ns: u64,
     /// When the daemon took the pose from its subscriber.
     pub pose_receive_time_ns: u64,
     /// Receive to publish, i.e. the daemon's compute time for this command.
@@ -183,7 +185,7 @@ pub struct TorqueCommand {
     /// CLF value `V` (NaN in the hold law and in STOP).
     pub v_lyap: f64,
 }
-message!(TorqueCommand, version 1, topic "robot/daemon/command", buffer 8, history 0);
+message!(TorqueCommand, version 2, topic "robot/daemon/command", buffer 8, history 0);
 
 /// What the plant's motors are doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

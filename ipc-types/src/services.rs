@@ -248,27 +248,12 @@ impl<T: Message> Receiver<T> {
     pub fn wait_until(&self, deadline_ns: u64) -> Result<bool, IpcError> {
         // SAFETY: the descriptor is owned by the listener, which outlives this call.
         let fd = unsafe { self.listener.file_descriptor().native_handle() };
-        loop {
-            let remaining = deadline_ns.saturating_sub(crate::clock::monotonic_ns());
-            let ts = libc::timespec {
-                tv_sec: (remaining / 1_000_000_000) as libc::time_t,
-                tv_nsec: (remaining % 1_000_000_000) as libc::c_long,
-            };
-            let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
-            // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
-            let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
-            if rc > 0 {
-                self.drain_events();
-                return Ok(true);
-            }
-            if rc == 0 {
-                return Ok(false);
-            }
-            let err = std::io::Error::last_os_error();
-            if err.raw_os_error() != Some(libc::EINTR) {
-                return Err(IpcError { what: format!("waiting on {}", T::TOPIC), detail: err.to_string() });
-            }
+        let woken = crate::clock::wait_readable_until(fd, deadline_ns)
+            .map_err(|e| IpcError { what: format!("waiting on {}", T::TOPIC), detail: e.to_string() })?;
+        if woken {
+            self.drain_events();
         }
+        Ok(woken)
     }
 }
 

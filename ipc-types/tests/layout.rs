@@ -27,10 +27,11 @@ fn mocap_pose_layout() {
 
 #[test]
 fn torque_command_layout() {
-    assert_layout!(TorqueCommand, size 88, version 1, {
+    assert_layout!(TorqueCommand, size 96, version 2, {
         layout_version @ 0, mode @ 4, region @ 5, stop_reason @ 6, _pad @ 7, seq @ 8,
-        pose_frame @ 16, pose_capture_time_ns @ 24, pose_receive_time_ns @ 32, compute_ns @ 40,
-        publish_time_ns @ 48, tau_l @ 56, tau_r @ 64, h @ 72, v_lyap @ 80,
+        pose_frame @ 16, pose_capture_time_ns @ 24, pose_publish_time_ns @ 32,
+        pose_receive_time_ns @ 40, compute_ns @ 48, publish_time_ns @ 56, tau_l @ 64, tau_r @ 72,
+        h @ 80, v_lyap @ 88,
     });
 }
 

@@ -3,7 +3,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use ipc_types::clock::{monotonic_ns, sleep_until_ns};
+use ipc_types::clock::{monotonic_ns, sleep_then_spin_until_ns};
 use ipc_types::messages::{Message, MocapPose, quality};
 use ipc_types::services::Sender;
 use serde::Serialize;
@@ -29,6 +29,8 @@ pub struct Pacing {
     pub rate_hz: f64,
     pub latency_ns: u64,
     pub body_id: u32,
+    /// Busy-wait this long before each deadline instead of sleeping through it.
+    pub spin_ns: u64,
 }
 
 impl Pacing {
@@ -58,7 +60,7 @@ pub fn run(
     while !shutdown.load(Ordering::Relaxed) {
         let capture = pacing.capture_ns(start, frame);
         let due = capture + pacing.latency_ns;
-        sleep_until_ns(due);
+        sleep_then_spin_until_ns(due, pacing.spin_ns);
         let now = monotonic_ns();
         if now > due + frame_ns {
             // Woken more than a frame late: those frames were never captured in time.

@@ -17,12 +17,19 @@ struct Cli {
     /// Where to write mocap.json.
     #[arg(long)]
     run_dir: Option<PathBuf>,
+    /// Overrides `mocap.spin_before_due_us` of the scenario.
+    #[arg(long)]
+    spin_before_due_us: Option<f64>,
 }
 
 fn main() -> anyhow::Result<()> {
     let process = ipc_types::process::Process::start();
     let cli = Cli::parse();
-    let scenario = Scenario::load(&cli.scenario)?;
+    let mut scenario = Scenario::load(&cli.scenario)?;
+    if let Some(spin) = cli.spin_before_due_us {
+        anyhow::ensure!(spin.is_finite() && spin >= 0.0, "--spin-before-due-us must be >= 0, got {spin}");
+        scenario.mocap.spin_before_due_us = spin;
+    }
     let ipc = Ipc::new("mocap-bridge")?;
     let poses = ipc.sender()?;
     let m = &scenario.mocap;
@@ -33,6 +40,7 @@ fn main() -> anyhow::Result<()> {
         rate_hz: scenario.timing.control_rate_hz,
         latency_ns: (m.latency_ms * 1e6).round() as u64,
         body_id: m.body_id,
+        spin_ns: (m.spin_before_due_us * 1e3) as u64,
     };
     tracing::info!(rate_hz = scenario.timing.control_rate_hz, source = ?m.source, "mocap bridge publishing");
     let summary = bridge::run(&mut source, &poses, &pacing, &process.shutdown)?;

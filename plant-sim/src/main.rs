@@ -41,6 +41,9 @@ enum Command {
         /// Where to write plant.json.
         #[arg(long)]
         run_dir: Option<PathBuf>,
+        /// Writes every accepted command's arrival time here at exit (for latency measurements).
+        #[arg(long)]
+        record_arrivals: Option<PathBuf>,
     },
     /// Renders the paper's figures (path, polar coordinates, diagnostics) as PNGs.
     Plot {
@@ -80,10 +83,11 @@ impl FromStr for Controllers {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
-        Command::Run { scenario, run_dir } => {
+        Command::Run { scenario, run_dir, record_arrivals } => {
             let process = ipc_types::process::Process::start();
             let s = Scenario::load(&scenario)?;
-            let summary = plant_sim::realtime::run(&s, run_dir.as_ref(), &process.shutdown)?;
+            let summary =
+                plant_sim::realtime::run(&s, run_dir.as_ref(), record_arrivals.as_ref(), &process.shutdown)?;
             tracing::info!(?summary, "plant stopped");
         }
         Command::Offline { scenario, controller, duration, csv } => {

@@ -426,8 +426,9 @@ fn figure(
 }
 
 /// plotters' ab_glyph backend does not look up system fonts: it renders only fonts registered by
-/// name, from bytes that live as long as the process. The file is read once and kept.
-fn register_font() -> Result<()> {
+/// name, from bytes that live as long as the process. The file is read once and kept. Register
+/// it before drawing text with the "sans-serif" family.
+pub fn register_font() -> Result<()> {
     static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
     let registered = REGISTERED.get_or_init(|| {
         let (path, bytes) = FONT_PATHS

@@ -97,10 +97,16 @@ pub struct PlantSummary {
     pub ticks: u64,
 }
 
-/// Runs until `shutdown` is set.
+/// Capacity of the arrival record: about 50 minutes of commands at 330 Hz.
+const ARRIVALS_CAPACITY: usize = 1 << 20;
+
+/// Runs until `shutdown` is set. With `arrivals`, every accepted command's arrival is kept in
+/// memory (preallocated, no I/O in the loop) and written there as CSV at exit: the latency
+/// benchmark's "command applied" instant.
 pub fn run(
     scenario: &Scenario,
     run_dir: Option<&PathBuf>,
+    arrivals: Option<&PathBuf>,
     shutdown: &AtomicBool,
 ) -> anyhow::Result<PlantSummary> {
     let ipc = Ipc::new("plant-sim")?;
@@ -143,6 +149,8 @@ pub fn run(
         ticks: 0,
     };
     let mut lateness = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+    let mut arrival_log: Vec<(u64, u64, u64)> =
+        Vec::with_capacity(if arrivals.is_some() { ARRIVALS_CAPACITY } else { 0 });
     let mut k: u64 = 1;
     tracing::info!(rate_hz = p.rate_hz, watchdog_ms = p.watchdog_timeout_ms, "plant running");
 
@@ -161,6 +169,9 @@ pub fn run(
                     last_accepted_publish_ns = cmd.publish_time_ns;
                     last_accepted_arrival_ns = arrival;
                     last_command_seq = cmd.seq;
+                    if arrival_log.len() < arrival_log.capacity() {
+                        arrival_log.push((cmd.seq, cmd.publish_time_ns, arrival));
+                    }
                     let next = match mode {
                         CommandMode::Track => Drive {
                             mode: PlantMode::Track,
@@ -257,6 +268,13 @@ pub fn run(
     summary.final_rho_m = (state.x - g.x_m).hypot(state.y - g.y_m);
     if let Some(dir) = run_dir {
         std::fs::write(dir.join("plant.json"), serde_json::to_string_pretty(&summary)?)?;
+    }
+    if let Some(path) = arrivals {
+        let mut text = String::from("seq,publish_time_ns,arrival_ns\n");
+        for (seq, published, arrived) in &arrival_log {
+            text.push_str(&format!("{seq},{published},{arrived}\n"));
+        }
+        std::fs::write(path, text)?;
     }
     Ok(summary)
 }

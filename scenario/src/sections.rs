@@ -288,6 +288,17 @@ pub enum WaitStrategy {
     SpinThenBlock,
 }
 
+impl std::str::FromStr for WaitStrategy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "block" => Ok(Self::Block),
+            "spin-then-block" => Ok(Self::SpinThenBlock),
+            other => Err(format!("unknown wait strategy `{other}` (expected block or spin-then-block)")),
+        }
+    }
+}
+
 /// Optional real-time settings of a process; all off by default.
 #[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -429,6 +440,9 @@ pub struct Mocap {
     pub drop_probability: f64,
     /// Seed of the noise and drop generator (runs are reproducible).
     pub seed: u64,
+    /// Busy-wait this long [us] before each frame's deadline instead of sleeping through it:
+    /// trades CPU for a steadier 330 Hz (see docs/benchmarks.md).
+    pub spin_before_due_us: f64,
 }
 
 impl Default for Mocap {
@@ -441,6 +455,7 @@ impl Default for Mocap {
             latency_ms: 0.0,
             drop_probability: 0.0,
             seed: 1,
+            spin_before_due_us: 300.0,
         }
     }
 }
@@ -450,6 +465,7 @@ impl Mocap {
         non_negative(s, "position_noise_m", self.position_noise_m)?;
         non_negative(s, "yaw_noise_rad", self.yaw_noise_rad)?;
         non_negative(s, "latency_ms", self.latency_ms)?;
+        non_negative(s, "spin_before_due_us", self.spin_before_due_us)?;
         require((0.0..1.0).contains(&self.drop_probability), s, "drop_probability", || {
             format!("must be in [0, 1), got {}", self.drop_probability)
         })

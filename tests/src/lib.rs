@@ -1,4 +1,5 @@
 //! Shared pieces of the oracles, system tests and benchmarks.
 
+pub mod latency;
 pub mod qp_oracle;
 pub mod system;

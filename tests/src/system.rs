@@ -139,13 +139,35 @@ impl Harness {
 
     /// plant-sim, daemon and mocap-bridge in that order, each once the previous one is ready.
     pub fn start_system(&self, scenario: &Path) -> System {
+        self.start_system_with(scenario, &[], &[], &[])
+    }
+
+    /// [`Harness::start_system`] with extra arguments for the plant, the daemon and the bridge.
+    pub fn start_system_with(
+        &self,
+        scenario: &Path,
+        plant_args: &[&str],
+        daemon_args: &[&str],
+        bridge_args: &[&str],
+    ) -> System {
         let scenario = scenario.to_str().unwrap();
         let dir = self.dir.to_str().unwrap();
-        let plant = self.spawn("plant-sim", "plant-sim", &["run", "--scenario", scenario, "--run-dir", dir]);
+        let args = |base: &[&'static str], extra: &[&str]| -> Vec<String> {
+            base.iter()
+                .map(|s| s.to_string())
+                .chain([scenario, "--run-dir", dir].map(String::from))
+                .chain(extra.iter().map(|s| s.to_string()))
+                .collect()
+        };
+        let spawn = |name: &str, bin: &str, args: Vec<String>| {
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            self.spawn(name, bin, &args)
+        };
+        let plant = spawn("plant-sim", "plant-sim", args(&["run", "--scenario"], plant_args));
         self.wait_ready("robot/plant/truth");
-        let daemon = self.spawn("daemon", "daemon", &["--scenario", scenario, "--run-dir", dir]);
+        let daemon = spawn("daemon", "daemon", args(&["--scenario"], daemon_args));
         self.wait_ready("robot/daemon/command");
-        let bridge = self.spawn("mocap-bridge", "mocap-bridge", &["--scenario", scenario, "--run-dir", dir]);
+        let bridge = spawn("mocap-bridge", "mocap-bridge", args(&["--scenario"], bridge_args));
         self.wait_ready("robot/mocap/pose");
         System { plant, daemon, bridge }
     }

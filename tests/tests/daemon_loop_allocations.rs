@@ -67,7 +67,7 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
 
     let plant = {
         let (s, stop) = (scenario.clone(), stop.clone());
-        std::thread::spawn(move || plant_sim::realtime::run(&s, None, &stop).unwrap())
+        std::thread::spawn(move || plant_sim::realtime::run(&s, None, None, &stop).unwrap())
     };
     std::thread::sleep(Duration::from_millis(300));
     let daemon = {
@@ -102,7 +102,7 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
             let ipc = Ipc::new("mocap-bridge").unwrap();
             let poses = ipc.sender().unwrap();
             let mut source = SimSource::new(ipc.receiver::<PlantState>().unwrap(), &s.mocap);
-            let pacing = Pacing { rate_hz: s.timing.control_rate_hz, latency_ns: 0, body_id: 1 };
+            let pacing = Pacing { rate_hz: s.timing.control_rate_hz, latency_ns: 0, body_id: 1, spin_ns: 0 };
             bridge::run(&mut source, &poses, &pacing, &stop).unwrap()
         })
     };
