@@ -3,11 +3,14 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use ipc_types::clock::{monotonic_ns, sleep_then_spin_until_ns};
+use ipc_types::clock::{monotonic_ns, sleep_then_spin_until_ns, sleep_until_ns};
 use ipc_types::messages::{Message, MocapPose, quality};
 use ipc_types::services::Sender;
 use serde::Serialize;
 
+use scenario::Fault;
+
+use crate::faults::{Injector, Record};
 use crate::source::PoseSource;
 
 /// The stream's record, written to `mocap.json`.
@@ -42,19 +45,22 @@ impl Pacing {
 }
 
 /// Publishes until `shutdown`, then sends an end-of-stream frame so the daemon knows the silence
-/// that follows is not a fault.
+/// that follows is not a fault. `faults` (pose faults of the scenario's schedule; empty in
+/// production) are applied on the way out; the frames they touched are returned.
 pub fn run(
     source: &mut dyn PoseSource,
     poses: &Sender<MocapPose>,
     pacing: &Pacing,
+    faults: &[Fault],
     shutdown: &AtomicBool,
-) -> anyhow::Result<BridgeSummary> {
+) -> anyhow::Result<(BridgeSummary, Vec<Record>)> {
     // A fresh stream id per run: frame numbers restart, and the daemon must know they may.
     let stream_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
     let mut summary = BridgeSummary { stream_id, ..Default::default() };
-    let mut lateness_ns: Vec<u64> = Vec::with_capacity(1 << 16);
+    let mut lateness = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
     let frame_ns = (1e9 / pacing.rate_hz) as u64;
     let start = monotonic_ns() + frame_ns;
+    let mut injector = Injector::new(faults, start);
     let mut frame: u64 = 0;
     let mut last_capture = 0;
     while !shutdown.load(Ordering::Relaxed) {
@@ -69,25 +75,29 @@ pub fn run(
             frame += behind;
             continue;
         }
-        lateness_ns.push(now - due);
+        lateness.saturating_record((now - due).max(1));
         last_capture = capture;
         match source.capture(capture)? {
             Some(p) => {
-                poses.send(&MocapPose {
+                let pose = MocapPose {
                     layout_version: MocapPose::LAYOUT_VERSION,
                     body_id: pacing.body_id,
                     stream_id,
                     frame,
                     capture_time_ns: capture,
-                    publish_time_ns: monotonic_ns(),
                     x: p.x,
                     y: p.y,
                     z: p.z,
                     yaw: p.yaw,
                     quality: quality::VALID,
                     ..Default::default()
-                })?;
-                summary.frames_published += 1;
+                };
+                let (out, not_before) = injector.apply(pose);
+                sleep_until_ns(not_before);
+                for p in out {
+                    poses.send(&MocapPose { publish_time_ns: monotonic_ns(), ..*p })?;
+                    summary.frames_published += 1;
+                }
             }
             None => summary.frames_without_pose += 1,
         }
@@ -103,14 +113,9 @@ pub fn run(
         quality: quality::END_OF_STREAM,
         ..Default::default()
     })?;
-    lateness_ns.sort_unstable();
-    let pct = |p: f64| {
-        lateness_ns
-            .get(((lateness_ns.len().max(1) - 1) as f64 * p).round() as usize)
-            .map_or(0.0, |&v| v as f64 * 1e-3)
-    };
-    summary.lateness_p50_us = pct(0.5);
-    summary.lateness_p99_us = pct(0.99);
-    summary.lateness_max_us = pct(1.0);
-    Ok(summary)
+    let us = |ns: u64| ns as f64 * 1e-3;
+    summary.lateness_p50_us = us(lateness.value_at_quantile(0.5));
+    summary.lateness_p99_us = us(lateness.value_at_quantile(0.99));
+    summary.lateness_max_us = us(lateness.max());
+    Ok((summary, injector.log().to_vec()))
 }

@@ -2,4 +2,5 @@
 //! paced by absolute deadlines, and publishes them as [`ipc_types::messages::MocapPose`].
 
 pub mod bridge;
+pub mod faults;
 pub mod source;

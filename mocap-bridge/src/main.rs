@@ -43,10 +43,23 @@ fn main() -> anyhow::Result<()> {
         spin_ns: (m.spin_before_due_us * 1e3) as u64,
     };
     tracing::info!(rate_hz = scenario.timing.control_rate_hz, source = ?m.source, "mocap bridge publishing");
-    let summary = bridge::run(&mut source, &poses, &pacing, &process.shutdown)?;
+    if !scenario.faults.is_empty() {
+        tracing::warn!(
+            faults = scenario.faults.len(),
+            "FAULT INJECTION: the pose stream follows the scenario's fault schedule"
+        );
+    }
+    let (summary, touched) = bridge::run(&mut source, &poses, &pacing, &scenario.faults, &process.shutdown)?;
     tracing::info!(?summary, "mocap bridge stopped");
     if let Some(dir) = &cli.run_dir {
         std::fs::write(dir.join("mocap.json"), serde_json::to_string_pretty(&summary)?)?;
+        if !touched.is_empty() {
+            let mut csv = String::from("frame,kind,capture_ns,published\n");
+            for r in &touched {
+                csv.push_str(&format!("{},{},{},{}\n", r.frame, r.kind.name(), r.capture_ns, r.published));
+            }
+            std::fs::write(dir.join("faults.csv"), csv)?;
+        }
     }
     Ok(())
 }

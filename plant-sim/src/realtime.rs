@@ -11,7 +11,7 @@ use daemon::controller::transform::{Torques, brake, wheel_speeds};
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, PlantState, TorqueCommand};
 use ipc_types::services::Ipc;
-use scenario::Scenario;
+use scenario::{FaultKind, Scenario};
 use serde::Serialize;
 
 use crate::dynamics::{Plant, State};
@@ -124,6 +124,19 @@ pub fn run(
     let brake_now = |s: &State| brake(&plant.robot, s.v, s.omega, p.brake_gain_per_s, p.brake_torque_nm);
 
     let start_ns = monotonic_ns();
+    // Feedback faults of the schedule (empty in production): `(start, end, kind)` absolute.
+    let feedback_faults: Vec<(u64, u64, FaultKind)> = scenario
+        .faults
+        .iter()
+        .filter(|f| f.kind.is_plant_fault())
+        .flat_map(|f| f.windows().map(move |(a, b)| (start_ns + a, start_ns + b, f.kind)))
+        .collect();
+    if !feedback_faults.is_empty() {
+        tracing::warn!(
+            windows = feedback_faults.len(),
+            "FAULT INJECTION: wheel feedback follows the fault schedule"
+        );
+    }
     let mut state = State::from_initial(&scenario.initial);
     let mut state_ns = start_ns;
     let mut drive = Drive { mode: PlantMode::Idle, torques: Torques::default() };
@@ -237,12 +250,17 @@ pub fn run(
             omega: state.omega,
             ..Default::default()
         })?;
+        let fault = feedback_faults.iter().find(|(a, b, _)| (*a..*b).contains(&state_ns));
+        if matches!(fault, Some((_, _, FaultKind::FeedbackStop))) {
+            continue;
+        }
+        let stamped = fault.map_or(state_ns, |(a, _, _)| *a);
         feedback.send(&ActuatorFeedback {
             layout_version: ActuatorFeedback::LAYOUT_VERSION,
             plant_mode: drive.mode as u8,
             watchdog_tripped: (drive.mode == PlantMode::Watchdog) as u8,
             seq: summary.ticks,
-            time_ns: state_ns,
+            time_ns: stamped,
             last_command_seq,
             last_command_receive_ns: last_accepted_arrival_ns,
             commands_rejected: summary.commands_rejected,

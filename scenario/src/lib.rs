@@ -46,6 +46,9 @@ pub struct Scenario {
     pub mocap: Mocap,
     #[serde(default)]
     pub supervisor: Supervisor,
+    /// Fault injection schedule (empty in production).
+    #[serde(default)]
+    pub faults: Vec<Fault>,
 }
 
 impl Scenario {
@@ -94,7 +97,11 @@ impl Scenario {
         self.plant.validate("plant")?;
         self.daemon.validate("daemon")?;
         self.mocap.validate("mocap")?;
-        self.supervisor.validate("supervisor")
+        self.supervisor.validate("supervisor")?;
+        for (i, fault) in self.faults.iter().enumerate() {
+            fault.validate(&format!("faults[{i}]"))?;
+        }
+        Ok(())
     }
 }
 

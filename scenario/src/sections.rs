@@ -523,3 +523,135 @@ impl Supervisor {
         positive(s, "ready_timeout_s", self.ready_timeout_s)
     }
 }
+
+/// What a scheduled fault does. Pose faults are carried out by the mocap-bridge, feedback faults
+/// by plant-sim; nothing changes unless a fault is configured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultKind {
+    /// Frames in the window are not published.
+    Dropout,
+    /// The last frame before the window is published again, unchanged, instead of each frame.
+    Freeze,
+    /// Capture times are `offset_ms` in the future.
+    Future,
+    /// Capture times are `offset_ms` in the past (going backwards from the previous frame).
+    Backwards,
+    /// Fresh poses under the frame number of the last frame before the window.
+    RepeatFrame,
+    /// Each pair of consecutive frames is published in reverse order.
+    Reorder,
+    /// Frame numbers restart at 0 (same stream) and go on from there: a stream that went back.
+    ResetFrames,
+    /// x is NaN.
+    Nan,
+    /// yaw is infinite.
+    Inf,
+    /// The position is shifted by `offset_m`.
+    Jump,
+    /// The heading is shifted by `offset_rad`.
+    YawJump,
+    /// Frames of the window are held back and published all at once at its end.
+    Burst,
+    /// The first frame of the window is published `offset_ms` late; frames due meanwhile are lost.
+    Delay,
+    /// Frames are flagged as not tracked.
+    NotTracked,
+    /// plant-sim publishes no wheel feedback in the window.
+    FeedbackStop,
+    /// plant-sim's wheel feedback keeps the timestamp of the window's start.
+    FeedbackStale,
+}
+
+impl FaultKind {
+    /// Carried out by plant-sim (otherwise by the mocap-bridge).
+    pub fn is_plant_fault(self) -> bool {
+        matches!(self, Self::FeedbackStop | Self::FeedbackStale)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Dropout => "dropout",
+            Self::Freeze => "freeze",
+            Self::Future => "future",
+            Self::Backwards => "backwards",
+            Self::RepeatFrame => "repeat-frame",
+            Self::Reorder => "reorder",
+            Self::ResetFrames => "reset-frames",
+            Self::Nan => "nan",
+            Self::Inf => "inf",
+            Self::Jump => "jump",
+            Self::YawJump => "yaw-jump",
+            Self::Burst => "burst",
+            Self::Delay => "delay",
+            Self::NotTracked => "not-tracked",
+            Self::FeedbackStop => "feedback-stop",
+            Self::FeedbackStale => "feedback-stale",
+        }
+    }
+}
+
+/// A scheduled fault: `count` windows of `duration_ms`, the first `at_s` after the process
+/// started, then one every `repeat_every_s`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    pub kind: FaultKind,
+    pub at_s: f64,
+    #[serde(default)]
+    pub duration_ms: f64,
+    /// Time shift of `future`, `backwards` and `delay` [ms].
+    #[serde(default)]
+    pub offset_ms: f64,
+    /// Position shift of `jump` [m].
+    #[serde(default)]
+    pub offset_m: f64,
+    /// Heading shift of `yaw-jump` [rad].
+    #[serde(default)]
+    pub offset_rad: f64,
+    #[serde(default = "one")]
+    pub count: u32,
+    #[serde(default)]
+    pub repeat_every_s: f64,
+}
+
+fn one() -> u32 {
+    1
+}
+
+impl Fault {
+    /// The windows `[start, end)` in ns after the process's start.
+    pub fn windows(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
+        (0..self.count).map(move |i| {
+            let start = ((self.at_s + i as f64 * self.repeat_every_s) * 1e9) as u64;
+            (start, start + (self.duration_ms * 1e6) as u64)
+        })
+    }
+
+    pub(crate) fn validate(&self, s: &str) -> Check {
+        non_negative(s, "at_s", self.at_s)?;
+        non_negative(s, "duration_ms", self.duration_ms)?;
+        require(self.count >= 1, s, "count", || "must be >= 1".into())?;
+        if self.count > 1 {
+            require(self.repeat_every_s * 1e3 > self.duration_ms, s, "repeat_every_s", || {
+                format!("must exceed the window ({} ms) when count > 1", self.duration_ms)
+            })?;
+        }
+        match self.kind {
+            FaultKind::Future | FaultKind::Backwards | FaultKind::Delay => {
+                positive(s, "offset_ms", self.offset_ms)
+            }
+            FaultKind::Jump => {
+                require(self.offset_m.is_finite() && self.offset_m != 0.0, s, "offset_m", || {
+                    format!("a jump needs a finite, non-zero offset_m, got {}", self.offset_m)
+                })
+            }
+            FaultKind::YawJump => {
+                require(self.offset_rad.is_finite() && self.offset_rad != 0.0, s, "offset_rad", || {
+                    format!("a yaw jump needs a finite, non-zero offset_rad, got {}", self.offset_rad)
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+}

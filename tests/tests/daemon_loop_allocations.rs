@@ -103,7 +103,7 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
             let poses = ipc.sender().unwrap();
             let mut source = SimSource::new(ipc.receiver::<PlantState>().unwrap(), &s.mocap);
             let pacing = Pacing { rate_hz: s.timing.control_rate_hz, latency_ns: 0, body_id: 1, spin_ns: 0 };
-            bridge::run(&mut source, &poses, &pacing, &stop).unwrap()
+            bridge::run(&mut source, &poses, &pacing, &[], &stop).unwrap()
         })
     };
 

@@ -7,14 +7,15 @@ use plotters::prelude::*;
 
 use super::analysis::Stats;
 
-/// Percentile curves: latency at p50, p90, p99, p99.9 and max, on "nines" (-log10(1 - q)).
+/// Percentile curves: latency at p50, p90, p99, p99.9 and max, evenly spaced (the tail in
+/// "nines").
 pub fn render(path: &Path, curves: &[(&str, Stats)], period_error: &[(f64, f64)]) -> anyhow::Result<()> {
     plant_sim::plot::register_font()?;
     let root = BitMapBackend::new(path, (900, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let (top, bottom) = root.split_vertically(480);
 
-    let points = |s: &Stats| vec![(0.301, s.p50), (1.0, s.p90), (2.0, s.p99), (3.0, s.p999), (4.0, s.max)];
+    let points = |s: &Stats| vec![(0.0, s.p50), (1.0, s.p90), (2.0, s.p99), (3.0, s.p999), (4.0, s.max)];
     let y_max = curves.iter().map(|(_, s)| s.max).fold(1.0, f64::max) * 1.5;
     let y_min = curves.iter().map(|(_, s)| s.p50).fold(f64::INFINITY, f64::min).max(0.1) / 1.5;
     let mut chart = ChartBuilder::on(&top)
@@ -22,13 +23,14 @@ pub fn render(path: &Path, curves: &[(&str, Stats)], period_error: &[(f64, f64)]
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(70)
-        .build_cartesian_2d(0.0..4.3, (y_min..y_max).log_scale())?;
+        .build_cartesian_2d(-0.2..4.3, (y_min..y_max).log_scale())?;
     chart
         .configure_mesh()
         .x_desc("percentile (p50, p90, p99, p99.9, max)")
         .y_desc("latency [us]")
+        .x_labels(5)
         .x_label_formatter(&|x: &f64| match (*x * 10.0).round() as i64 {
-            3 => "p50".into(),
+            0 => "p50".into(),
             10 => "p90".into(),
             20 => "p99".into(),
             30 => "p99.9".into(),

@@ -13,7 +13,9 @@ use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 
 use iceoryx2::prelude::ZeroCopySend;
-use ipc_types::clock::{monotonic_ns, sleep_then_spin_until_ns, sleep_until_ns, spin_then_block, wait_readable_until};
+use ipc_types::clock::{
+    monotonic_ns, sleep_then_spin_until_ns, sleep_until_ns, spin_then_block, wait_readable_until,
+};
 use ipc_types::services::{Ipc, Receiver, Sender};
 
 use super::Trace;
