@@ -197,7 +197,10 @@ impl SafetyLoop {
         };
         self.valid_run = self.valid_run.saturating_add(1);
         if self.mode == CommandMode::Stop {
-            if self.valid_run < self.p.resume_after_valid_poses || !self.streaming {
+            if !self.streaming {
+                return Some(self.stop_command(self.reason, Some((&pose, received))));
+            }
+            if self.valid_run < self.p.resume_after_valid_poses {
                 return Some(self.stop_command(StopReason::Recovering, Some((&pose, received))));
             }
             // Fresh start for the controller: the robot may have moved while stopped, so the

@@ -48,11 +48,14 @@ struct Accepted {
 pub struct PoseValidator {
     limits: Limits,
     last: Option<Accepted>,
+    /// A stream whose frame numbers went back while its time went on: it restarted without
+    /// saying so (a restart brings a new stream id), so none of its frames is trusted again.
+    untrusted_stream: Option<u64>,
 }
 
 impl PoseValidator {
     pub fn new(limits: Limits) -> Self {
-        Self { limits, last: None }
+        Self { limits, last: None, untrusted_stream: None }
     }
 
     /// Accepts or refuses `pose`, received at `now_ns`. Accepted poses become the reference for
@@ -74,11 +77,18 @@ impl PoseValidator {
         if now_ns.saturating_sub(pose.capture_time_ns) > l.max_age_ns {
             return Err(RejectReason::TooOld);
         }
+        if self.untrusted_stream == Some(pose.stream_id) {
+            return Err(RejectReason::OutOfOrder);
+        }
         if let Some(last) = self.last.filter(|last| last.stream_id == pose.stream_id) {
             if pose.frame == last.frame {
                 return Err(RejectReason::Repeated);
             }
             if pose.frame < last.frame {
+                // A late frame is older than the last; a reset numbering comes with new time.
+                if pose.capture_time_ns > last.capture_ns {
+                    self.untrusted_stream = Some(pose.stream_id);
+                }
                 return Err(RejectReason::OutOfOrder);
             }
             if pose.capture_time_ns <= last.capture_ns {
@@ -226,6 +236,25 @@ mod tests {
         p.capture_time_ns += FRAME_NS;
         p.yaw = 1.0;
         assert_eq!(v.check(&p, p.capture_time_ns), Err(RejectReason::Jump));
+    }
+
+    #[test]
+    fn numbering_reset_within_a_stream_is_never_trusted_again() {
+        let mut v = primed();
+        // Frame 0 captured after frame 10: the numbering restarted without a new stream id.
+        assert_eq!(v.check(&pose(0, NOW, 0.0), NOW), Err(RejectReason::OutOfOrder));
+        // Even once its numbers pass the old ones.
+        assert_eq!(v.check(&pose(11, NOW + FRAME_NS, 0.0), NOW + FRAME_NS), Err(RejectReason::OutOfOrder));
+        let mut other = pose(1, NOW + 2 * FRAME_NS, 0.0);
+        other.stream_id = 43;
+        assert_eq!(v.check(&other, other.capture_time_ns), Ok(()));
+    }
+
+    #[test]
+    fn a_late_frame_does_not_distrust_the_stream() {
+        let mut v = primed();
+        assert_eq!(v.check(&pose(9, NOW - 2 * FRAME_NS, 0.0), NOW), Err(RejectReason::OutOfOrder));
+        assert_eq!(v.check(&pose(11, NOW, 0.0), NOW), Ok(()));
     }
 
     #[test]

@@ -9,7 +9,10 @@ use scenario::{Fault, FaultKind};
 pub struct Record {
     pub frame: u64,
     pub kind: FaultKind,
+    /// The capture time as published (shifted by `future`/`backwards`).
     pub capture_ns: u64,
+    /// The frame's own capture time, on the stream's schedule.
+    pub scheduled_ns: u64,
     /// False when the fault withheld the frame.
     pub published: bool,
 }
@@ -75,7 +78,7 @@ impl Injector {
                 // Frames held in a window that has ended go out first, in order.
                 self.out.append(&mut self.held);
                 if self.reset_from.is_some() {
-                    self.record(&p, FaultKind::ResetFrames, true);
+                    self.record(&p, pose.capture_time_ns, FaultKind::ResetFrames, true);
                 } else {
                     self.last_clean = Some(pose);
                 }
@@ -93,7 +96,9 @@ impl Injector {
                         true
                     }
                     FaultKind::Backwards => {
-                        p.capture_time_ns -= (f.offset_ms * 1e6) as u64;
+                        // Before the last clean frame: time goes back, every frame of the window.
+                        let reference = self.last_clean.map_or(pose.capture_time_ns, |c| c.capture_time_ns);
+                        p.capture_time_ns = reference.saturating_sub((f.offset_ms * 1e6) as u64);
                         true
                     }
                     FaultKind::RepeatFrame => {
@@ -107,7 +112,7 @@ impl Injector {
                             self.out.push(p);
                             self.out.append(&mut self.held);
                         }
-                        self.record(&p, f.kind, true);
+                        self.record(&p, pose.capture_time_ns, f.kind, true);
                         return (&self.out, 0);
                     }
                     FaultKind::ResetFrames => {
@@ -133,7 +138,7 @@ impl Injector {
                     }
                     FaultKind::Burst => {
                         self.held.push(p);
-                        self.record(&p, f.kind, true);
+                        self.record(&p, pose.capture_time_ns, f.kind, true);
                         return (&self.out, 0);
                     }
                     FaultKind::Delay => {
@@ -151,7 +156,7 @@ impl Injector {
                         unreachable!("plant faults are filtered out")
                     }
                 };
-                self.record(&p, f.kind, published);
+                self.record(&p, pose.capture_time_ns, f.kind, published);
                 if published {
                     self.out.push(p);
                 }
@@ -160,9 +165,15 @@ impl Injector {
         (&self.out, not_before)
     }
 
-    fn record(&mut self, p: &MocapPose, kind: FaultKind, published: bool) {
+    fn record(&mut self, p: &MocapPose, scheduled_ns: u64, kind: FaultKind, published: bool) {
         if self.log.len() < self.log.capacity() {
-            self.log.push(Record { frame: p.frame, kind, capture_ns: p.capture_time_ns, published });
+            self.log.push(Record {
+                frame: p.frame,
+                kind,
+                capture_ns: p.capture_time_ns,
+                scheduled_ns,
+                published,
+            });
         }
     }
 }

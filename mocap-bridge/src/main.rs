@@ -54,9 +54,16 @@ fn main() -> anyhow::Result<()> {
     if let Some(dir) = &cli.run_dir {
         std::fs::write(dir.join("mocap.json"), serde_json::to_string_pretty(&summary)?)?;
         if !touched.is_empty() {
-            let mut csv = String::from("frame,kind,capture_ns,published\n");
+            let mut csv = String::from("frame,kind,capture_ns,scheduled_ns,published\n");
             for r in &touched {
-                csv.push_str(&format!("{},{},{},{}\n", r.frame, r.kind.name(), r.capture_ns, r.published));
+                csv.push_str(&format!(
+                    "{},{},{},{},{}\n",
+                    r.frame,
+                    r.kind.name(),
+                    r.capture_ns,
+                    r.scheduled_ns,
+                    r.published
+                ));
             }
             std::fs::write(dir.join("faults.csv"), csv)?;
         }

@@ -535,7 +535,7 @@ pub enum FaultKind {
     Freeze,
     /// Capture times are `offset_ms` in the future.
     Future,
-    /// Capture times are `offset_ms` in the past (going backwards from the previous frame).
+    /// Capture times are `offset_ms` before the last clean frame's: time goes backwards.
     Backwards,
     /// Fresh poses under the frame number of the last frame before the window.
     RepeatFrame,

@@ -1,5 +1,6 @@
 //! Shared pieces of the oracles, system tests and benchmarks.
 
+pub mod faults;
 pub mod latency;
 pub mod qp_oracle;
 pub mod system;

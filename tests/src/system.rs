@@ -105,7 +105,8 @@ pub struct Harness {
 
 impl Harness {
     pub fn new(test: &str) -> Self {
-        let namespace = format!("t{}-{}", std::process::id(), test).chars().take(32).collect::<String>();
+        let safe: String = test.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }).collect();
+        let namespace = format!("t{}-{safe}", std::process::id()).chars().take(32).collect::<String>();
         let dir = std::env::temp_dir().join(format!("robot-tests-{namespace}"));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("creating the run directory");
@@ -170,6 +171,15 @@ impl Harness {
         let bridge = spawn("mocap-bridge", "mocap-bridge", args(&["--scenario"], bridge_args));
         self.wait_ready("robot/mocap/pose");
         System { plant, daemon, bridge }
+    }
+
+    /// The experiment scenario with `extra` TOML appended (a fault schedule), written to the
+    /// run directory.
+    pub fn scenario_with(&self, extra: &str) -> PathBuf {
+        let base = std::fs::read_to_string(workspace().join("scenarios/paper-experiment.toml")).unwrap();
+        let path = self.dir.join("scenario.toml");
+        std::fs::write(&path, format!("{base}\n{extra}\n")).unwrap();
+        path
     }
 
     pub fn record(&self) -> Recorder {

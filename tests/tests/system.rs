@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use ipc_types::messages::{CommandMode, PlantMode};
 use scenario::Scenario;
+use tests::faults::{Bounds, at_rest_from};
 use tests::system::{Harness, Recording, bins, report, serial, workspace};
 
 fn experiment() -> (std::path::PathBuf, Scenario) {
@@ -60,24 +61,6 @@ fn first_stop_after(rec: &Recording, after_ns: u64) -> (u64, u64) {
     (stop.publish_time_ns, stop.seq)
 }
 
-/// After `from_ns`, the first instant from which the plant stays at rest (|v|, |omega| below
-/// 1 mm/s and 1 mrad/s for the rest of the recording).
-fn at_rest_from(rec: &Recording, from_ns: u64) -> Option<u64> {
-    let moving = |t: &ipc_types::messages::PlantState| t.v.abs() > 1e-3 || t.omega.abs() > 1e-3;
-    let after: Vec<_> = rec.truth.iter().map(|(_, t)| t).filter(|t| t.time_ns >= from_ns).collect();
-    let last_moving = after.iter().rposition(|t| moving(t));
-    match last_moving {
-        None => after.first().map(|t| t.time_ns),
-        Some(i) => after.get(i + 1).map(|t| t.time_ns),
-    }
-}
-
-/// The braking law `u = -k (v, omega)` brings `x0` below `1e-3` in `ln(x0 / 1e-3) / k`.
-fn braking_bound_ns(s: &Scenario, speed: f64) -> u64 {
-    let t = (speed.max(1e-3) / 1e-3).ln() / s.plant.brake_gain_per_s;
-    ((t + 0.1) * 1e9) as u64
-}
-
 /// Killing the pose source mid-run: the daemon publishes STOP within the pose deadline plus one
 /// frame of the last pose, and the plant comes to rest within the braking bound.
 #[test]
@@ -112,7 +95,7 @@ fn killing_the_mocap_bridge_stops_the_robot_within_the_pose_deadline() {
     let speed = speed.expect("no truth before the STOP");
     assert!(speed > 0.05, "the robot was not moving when the bridge died ({speed}): the test proves nothing");
     let rest = at_rest_from(&rec, stop_ns).expect("the plant never came to rest");
-    let bound = braking_bound_ns(&s, speed);
+    let bound = Bounds::of(&s).braking_ns(speed);
     println!("at rest {:.1} ms after STOP from {speed:.3} (bound {:.1} ms)", ms(rest - stop_ns), ms(bound));
     assert!(rest - stop_ns <= bound);
 }
@@ -158,5 +141,5 @@ fn killing_the_daemon_trips_the_plant_watchdog_within_its_timeout() {
         .unwrap();
     assert!(speed > 0.05, "the robot was not moving when the daemon died ({speed})");
     let rest = at_rest_from(&rec, tripped.time_ns).expect("the plant never came to rest");
-    assert!(rest - tripped.time_ns <= braking_bound_ns(&s, speed));
+    assert!(rest - tripped.time_ns <= Bounds::of(&s).braking_ns(speed));
 }

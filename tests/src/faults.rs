@@ -1,0 +1,159 @@
+//! What the fault tests measure from the recorded messages, and the bounds they hold it to,
+//! computed from the scenario's configured deadlines.
+
+use std::path::Path;
+
+use ipc_types::messages::{CommandMode, PlantState, TorqueCommand};
+use scenario::Scenario;
+
+use crate::system::Recording;
+
+/// The configured deadlines, in ns.
+#[derive(Debug, Clone, Copy)]
+pub struct Bounds {
+    pub pose_deadline_ns: u64,
+    pub frame_ns: u64,
+    pub resume_after_valid_poses: u64,
+    pub max_consecutive_rejections: u64,
+    pub feedback_max_age_ns: u64,
+    pub pose_max_age_ns: u64,
+    pub watchdog_ns: u64,
+    pub tick_ns: u64,
+    pub brake_gain_per_s: f64,
+}
+
+impl Bounds {
+    pub fn of(s: &Scenario) -> Self {
+        let ms = |v: f64| (v * 1e6) as u64;
+        Self {
+            pose_deadline_ns: ms(s.daemon.pose_deadline_ms),
+            frame_ns: (1e9 / s.timing.control_rate_hz) as u64,
+            resume_after_valid_poses: s.daemon.resume_after_valid_poses as u64,
+            max_consecutive_rejections: s.daemon.max_consecutive_rejections as u64,
+            feedback_max_age_ns: ms(s.daemon.feedback_max_age_ms),
+            pose_max_age_ns: ms(s.daemon.pose_max_age_ms),
+            watchdog_ns: ms(s.plant.watchdog_timeout_ms),
+            tick_ns: (1e9 / s.plant.rate_hz) as u64,
+            brake_gain_per_s: s.plant.brake_gain_per_s,
+        }
+    }
+
+    /// Invalid or missing poses: the pose deadline or the run of rejections, whichever ends
+    /// first, plus one frame, after the last good pose's capture.
+    pub fn invalid_pose_stop_ns(&self) -> u64 {
+        self.pose_deadline_ns.min(self.max_consecutive_rejections * self.frame_ns) + self.frame_ns
+    }
+
+    /// Stale wheel feedback: its maximum age plus one frame (the next pose finds it), after the
+    /// last fresh feedback.
+    pub fn feedback_stop_ns(&self) -> u64 {
+        self.feedback_max_age_ns + self.frame_ns
+    }
+
+    /// The plant's watchdog: its timeout, checked at each tick, plus a tick of scheduling.
+    pub fn watchdog_stop_ns(&self) -> u64 {
+        self.watchdog_ns + 2 * self.tick_ns
+    }
+
+    /// The braking law `u = -k (v, omega)` brings `speed` below 1e-3 in `ln(speed / 1e-3) / k`,
+    /// plus 0.1 s for the detection and the threshold crossing.
+    pub fn braking_ns(&self, speed: f64) -> u64 {
+        (((speed.max(1e-3) / 1e-3).ln() / self.brake_gain_per_s + 0.1) * 1e9) as u64
+    }
+}
+
+/// A frame the bridge's fault injector touched (`faults.csv`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Touched {
+    pub frame: u64,
+    pub kind: String,
+    /// As published.
+    pub capture_ns: u64,
+    /// On the stream's schedule (before a time-shifting fault).
+    pub scheduled_ns: u64,
+    pub published: bool,
+}
+
+pub fn touched_frames(dir: &Path) -> Vec<Touched> {
+    let Ok(mut r) = csv::Reader::from_path(dir.join("faults.csv")) else { return Vec::new() };
+    r.records()
+        .map(|row| {
+            let row = row.expect("faults.csv row");
+            Touched {
+                frame: row[0].parse().unwrap(),
+                kind: row[1].to_string(),
+                capture_ns: row[2].parse().unwrap(),
+                scheduled_ns: row[3].parse().unwrap(),
+                published: &row[4] == "true",
+            }
+        })
+        .collect()
+}
+
+/// Groups touched frames into the fault's windows: frames whose capture times are closer than
+/// `gap_ns` belong to one window.
+pub fn windows(touched: &[Touched], gap_ns: u64) -> Vec<Vec<Touched>> {
+    let mut out: Vec<Vec<Touched>> = Vec::new();
+    for t in touched {
+        match out.last_mut() {
+            Some(w) if t.scheduled_ns.abs_diff(w.last().unwrap().scheduled_ns) < gap_ns => w.push(t.clone()),
+            _ => out.push(vec![t.clone()]),
+        }
+    }
+    out
+}
+
+pub fn is_acting(c: &TorqueCommand) -> bool {
+    c.mode == CommandMode::Track as u8 || c.mode == CommandMode::Hold as u8
+}
+
+/// Commands in publish order.
+pub fn commands(rec: &Recording) -> Vec<TorqueCommand> {
+    let mut v: Vec<TorqueCommand> = rec.commands.iter().map(|(_, c)| *c).collect();
+    v.sort_by_key(|c| c.publish_time_ns);
+    v
+}
+
+pub fn first_stop_after(cmds: &[TorqueCommand], t_ns: u64) -> Option<TorqueCommand> {
+    cmds.iter().find(|c| c.publish_time_ns > t_ns && c.mode == CommandMode::Stop as u8).copied()
+}
+
+pub fn first_acting_after(cmds: &[TorqueCommand], t_ns: u64) -> Option<TorqueCommand> {
+    cmds.iter().find(|c| c.publish_time_ns > t_ns && is_acting(c)).copied()
+}
+
+/// The last pose captured before `t_ns` that the daemon acted on.
+pub fn last_acted_capture_before(cmds: &[TorqueCommand], t_ns: u64) -> Option<u64> {
+    cmds.iter()
+        .filter(|c| is_acting(c) && c.pose_capture_time_ns < t_ns)
+        .map(|c| c.pose_capture_time_ns)
+        .max()
+}
+
+/// Speed (max of |v|, |omega|) at the last truth sample before `t_ns`.
+pub fn speed_at(rec: &Recording, t_ns: u64) -> f64 {
+    rec.truth.iter().rev().find(|(_, t)| t.time_ns <= t_ns).map_or(0.0, |(_, t)| t.v.abs().max(t.omega.abs()))
+}
+
+/// After `from_ns`, the first instant from which the plant stays at rest (|v| and |omega| below
+/// 1e-3 for the rest of the recording).
+pub fn at_rest_from(rec: &Recording, from_ns: u64) -> Option<u64> {
+    let moving = |t: &PlantState| t.v.abs() > 1e-3 || t.omega.abs() > 1e-3;
+    let after: Vec<&PlantState> = rec.truth.iter().map(|(_, t)| t).filter(|t| t.time_ns >= from_ns).collect();
+    match after.iter().rposition(|t| moving(t)) {
+        None => after.first().map(|t| t.time_ns),
+        Some(i) => after.get(i + 1).map(|t| t.time_ns),
+    }
+}
+
+/// One line of the fault table, collected into docs/faults.md: the bound and the worst of the
+/// measured reactions over the repeats.
+pub fn report(fault: &str, bound_ns: Option<u64>, measured_ns: &[u64], outcome: &str) {
+    let ms = |ns: u64| format!("{:.3}", ns as f64 * 1e-6);
+    let worst = measured_ns.iter().max().map_or("-".into(), |&w| ms(w));
+    println!(
+        "FAULT-RESULT | {fault} | {} | {worst} | {} | {outcome}",
+        bound_ns.map_or("-".into(), ms),
+        measured_ns.len()
+    );
+}

@@ -1,0 +1,717 @@
+//! The fault-injection suite: every failure of every process and stream, injected into the real
+//! three processes running closed loop, must end in a safe stop within its bound (computed from
+//! the configured deadlines), never act on an invalid pose, and recover only after the
+//! configured run of valid poses. Timing-sensitive faults are repeated; each test prints a
+//! `FAULT-RESULT` line with its bound and the worst measured reaction (docs/faults.md).
+
+use std::collections::HashMap;
+use std::process::Command;
+use std::time::Duration;
+
+use ipc_types::clock::monotonic_ns;
+use ipc_types::messages::{CommandMode, Message, PlantMode, StopReason, TorqueCommand};
+use ipc_types::services::Ipc;
+use scenario::Scenario;
+use tests::faults::*;
+use tests::system::{Harness, Recording, System, bins, report as read_report, serial, workspace};
+
+const REPEATS: u32 = 3;
+
+/// A run with a fault schedule, recorded.
+struct Run {
+    _h: Harness,
+    s: Scenario,
+    b: Bounds,
+    rec: Recording,
+    cmds: Vec<TorqueCommand>,
+    touched: Vec<Touched>,
+    daemon: serde_json::Value,
+}
+
+fn run_with(name: &str, faults: &str, seconds: f64, daemon_args: &[&str]) -> Run {
+    let h = Harness::new(name);
+    let path = h.scenario_with(faults);
+    let s = Scenario::load(&path).unwrap();
+    let rec = h.record();
+    let sys = h.start_system_with(&path, &[], daemon_args, &[]);
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    let rec = rec.finish();
+    let statuses = sys.stop();
+    assert!(
+        statuses.iter().all(|s| s.success()),
+        "{name}: a process failed {statuses:?}\n{}",
+        h.log("daemon")
+    );
+    let cmds = commands(&rec);
+    let touched = touched_frames(&h.dir);
+    let daemon = read_report(&h.dir, "daemon.json");
+    Run { b: Bounds::of(&s), s, rec, cmds, touched, daemon, _h: h }
+}
+
+/// `kind` three times, one second apart, from 0.8 s after the bridge started.
+fn repeated(kind: &str, duration_ms: f64, extra: &str) -> String {
+    format!(
+        "[[faults]]\nkind = \"{kind}\"\nat_s = 0.8\nduration_ms = {duration_ms}\ncount = {REPEATS}\nrepeat_every_s = 1.0\n{extra}"
+    )
+}
+
+/// Acting commands (TRACK/HOLD) computed from a pose the fault touched. With `original_allowed`
+/// (a frozen stream repeats a real frame), the original's one command is not counted.
+fn acted_on_touched(run: &Run, original_allowed: bool) -> usize {
+    let mut per_key: HashMap<(u64, u64), usize> = HashMap::new();
+    for c in run.cmds.iter().filter(|c| is_acting(c)) {
+        *per_key.entry((c.pose_frame, c.pose_capture_time_ns)).or_default() += 1;
+    }
+    let mut keys: Vec<(u64, u64)> =
+        run.touched.iter().filter(|t| t.published).map(|t| (t.frame, t.capture_ns)).collect();
+    keys.sort_unstable();
+    keys.dedup();
+    keys.iter().map(|k| per_key.get(k).copied().unwrap_or(0).saturating_sub(original_allowed as usize)).sum()
+}
+
+/// Per window: STOP within the bound after the last good pose, and acting again only after the
+/// configured run of valid poses, counted as the STOP (recovering) commands the daemon answered
+/// valid poses with; when every touched frame was invalid (`touched_invalid`), also counted in
+/// frame numbers past the last touched frame. Returns the reactions.
+fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Vec<u64> {
+    let wins = windows(&run.touched, 500_000_000);
+    assert_eq!(wins.len(), REPEATS as usize, "{name}: expected {REPEATS} fault windows, got {}", wins.len());
+    let mut reactions = Vec::new();
+    for w in &wins {
+        let first = w.first().unwrap();
+        let last_good =
+            last_acted_capture_before(&run.cmds, first.scheduled_ns).expect("no good pose before the fault");
+        let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the fault");
+        let reaction = stop.publish_time_ns - last_good;
+        assert!(
+            reaction <= run.b.invalid_pose_stop_ns(),
+            "{name}: STOP {:.3} ms after the last good pose, bound {:.3} ms",
+            reaction as f64 * 1e-6,
+            run.b.invalid_pose_stop_ns() as f64 * 1e-6
+        );
+        reactions.push(reaction);
+        let resumed =
+            first_acting_after(&run.cmds, stop.publish_time_ns).expect("never resumed after the fault");
+        let recovering = run
+            .cmds
+            .iter()
+            .filter(|c| {
+                c.publish_time_ns > stop.publish_time_ns && c.publish_time_ns < resumed.publish_time_ns
+            })
+            .filter(|c| c.stop_reason == StopReason::Recovering as u8)
+            .count() as u64;
+        assert!(
+            recovering + 1 >= run.b.resume_after_valid_poses,
+            "{name}: resumed after {} valid poses, needs {}",
+            recovering + 1,
+            run.b.resume_after_valid_poses
+        );
+        if touched_invalid {
+            let last_touched = w.iter().map(|t| t.frame).max().unwrap();
+            let clean_run = resumed.pose_frame - last_touched;
+            assert!(
+                clean_run >= run.b.resume_after_valid_poses,
+                "{name}: resumed after {clean_run} clean frames, needs {}",
+                run.b.resume_after_valid_poses
+            );
+        }
+    }
+    reactions
+}
+
+/// The common case: the fault's poses must be rejected, the robot stopped, and recovered.
+fn invalid_pose_fault(name: &str, kind: &str, duration_ms: f64, extra: &str, original_allowed: bool) {
+    let _serial = serial();
+    let run = run_with(name, &repeated(kind, duration_ms, extra), 4.0, &[]);
+    assert_eq!(acted_on_touched(&run, original_allowed), 0, "{name}: acted on a faulty pose");
+    let reactions = check_stops_and_recovery(&run, name, true);
+    let rejected = run.daemon["poses_rejected"].as_u64().unwrap();
+    report(
+        name,
+        Some(run.b.invalid_pose_stop_ns()),
+        &reactions,
+        &format!("STOP, {rejected} poses rejected, resumed after the run"),
+    );
+}
+
+#[test]
+fn pose_dropout() {
+    invalid_pose_fault("pose dropout 50 ms", "dropout", 50.0, "", false);
+}
+
+#[test]
+fn pose_stream_frozen() {
+    invalid_pose_fault("frozen stream (same frame repeated) 50 ms", "freeze", 50.0, "", true);
+}
+
+#[test]
+fn pose_capture_time_in_the_future() {
+    invalid_pose_fault("capture time 5 ms in the future", "future", 50.0, "offset_ms = 5.0", false);
+}
+
+#[test]
+fn pose_capture_time_going_backwards() {
+    invalid_pose_fault("capture time 8 ms backwards", "backwards", 50.0, "offset_ms = 8.0", false);
+}
+
+#[test]
+fn pose_frame_number_repeated() {
+    invalid_pose_fault("frame number repeated", "repeat-frame", 50.0, "", false);
+}
+
+#[test]
+fn pose_nan() {
+    invalid_pose_fault("x = NaN", "nan", 50.0, "", false);
+}
+
+#[test]
+fn pose_inf() {
+    invalid_pose_fault("yaw = inf", "inf", 50.0, "", false);
+}
+
+#[test]
+fn pose_position_jump() {
+    invalid_pose_fault("position jump 1 m", "jump", 50.0, "offset_m = 1.0", false);
+}
+
+#[test]
+fn pose_yaw_jump() {
+    invalid_pose_fault("yaw jump 2 rad", "yaw-jump", 50.0, "offset_rad = 2.0", false);
+}
+
+#[test]
+fn pose_not_tracked() {
+    invalid_pose_fault("frames flagged not tracked", "not-tracked", 50.0, "", false);
+}
+
+#[test]
+fn pose_burst() {
+    invalid_pose_fault("burst: 30 ms of frames at once", "burst", 30.0, "", false);
+}
+
+/// Reordered pairs: every other frame arrives late and is refused; the in-order ones keep the
+/// deadline, so there is no STOP, and no command ever goes back in frame order.
+#[test]
+fn pose_frames_reordered() {
+    let _serial = serial();
+    let name = "frames reordered (pairs swapped) 50 ms";
+    let run = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[]);
+    let out_of_order = run.daemon["rejected_by_reason"]
+        [ipc_types::messages::RejectReason::OutOfOrder as usize]
+        .as_u64()
+        .unwrap();
+    assert!(out_of_order >= REPEATS as u64 * 5, "{name}: only {out_of_order} out-of-order rejections");
+    let acting: Vec<u64> = run.cmds.iter().filter(|c| is_acting(c)).map(|c| c.pose_frame).collect();
+    assert!(
+        acting.windows(2).all(|w| w[1] > w[0]),
+        "{name}: acted on a frame older than one already acted on"
+    );
+    assert_eq!(run.daemon["deadline_misses"], 0, "{name}");
+    report(name, None, &[], &format!("no STOP needed: {out_of_order} late frames rejected, order kept"));
+}
+
+/// Frame numbers reset within the same stream: from then on every frame is out of order, so the
+/// daemon stops and stays stopped, and the robot comes to rest.
+#[test]
+fn pose_frame_numbers_reset() {
+    let _serial = serial();
+    let name = "frame numbers reset (same stream)";
+    let run =
+        run_with(name, "[[faults]]\nkind = \"reset-frames\"\nat_s = 1.0\nduration_ms = 10.0\n", 3.0, &[]);
+    let first = run.touched.first().expect("no reset happened");
+    let last_good = last_acted_capture_before(&run.cmds, first.scheduled_ns).unwrap();
+    let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the reset");
+    let reaction = stop.publish_time_ns - last_good;
+    assert!(reaction <= run.b.invalid_pose_stop_ns(), "{name}: STOP after {reaction} ns");
+    assert!(first_acting_after(&run.cmds, stop.publish_time_ns).is_none(), "{name}: acted after the reset");
+    let speed = speed_at(&run.rec, stop.publish_time_ns);
+    let rest = at_rest_from(&run.rec, stop.publish_time_ns).expect("never at rest");
+    assert!(rest - stop.publish_time_ns <= run.b.braking_ns(speed), "{name}: not at rest in time");
+    report(name, Some(run.b.invalid_pose_stop_ns()), &[reaction], "STOP for good, at rest");
+}
+
+/// A pose late by a hair under the deadline: no STOP. By a hair over: STOP every time.
+fn delayed_pose(name: &str, margin_ms: f64) -> Run {
+    let s = Scenario::load(workspace().join("scenarios/paper-experiment.toml")).unwrap();
+    let b = Bounds::of(&s);
+    // The gap between the last pose before the fault and the delayed one is a frame plus the
+    // delay; it must end `margin_ms` from the pose deadline.
+    let delay_ms = (b.pose_deadline_ns as f64 - b.frame_ns as f64) * 1e-6 + margin_ms;
+    run_with(name, &repeated("delay", 0.0, &format!("offset_ms = {delay_ms:.3}")), 4.0, &[])
+}
+
+#[test]
+fn pose_deadline_missed_by_a_hair_and_just_kept() {
+    let _serial = serial();
+    let name = "pose 0.5 ms inside the deadline";
+    let under = delayed_pose(name, -0.5);
+    assert_eq!(under.daemon["deadline_misses"], 0, "{name}: {}", under.daemon);
+    assert_eq!(
+        under.daemon["stop_events"], 1,
+        "{name}: only the end of the stream may stop: {}",
+        under.daemon
+    );
+    report(name, None, &[], "no STOP (3 of 3)");
+
+    let name = "pose 0.5 ms past the deadline";
+    let over = delayed_pose(name, 0.5);
+    let misses = over.daemon["deadline_misses"].as_u64().unwrap();
+    assert!(misses >= REPEATS as u64, "{name}: {misses} deadline misses for {REPEATS} late poses");
+    // The delayed pose itself is valid and counts towards the run.
+    let reactions = check_stops_and_recovery(&over, name, false);
+    report(name, Some(over.b.invalid_pose_stop_ns()), &reactions, "STOP each time, resumed after the run");
+}
+
+/// Injected compute overruns (explicit flag): each late command is replaced by STOP and counted;
+/// no command over budget is acting.
+#[test]
+fn daemon_compute_overrun() {
+    let _serial = serial();
+    let name = "compute overrun (2 ms every 50th step)";
+    let run = run_with(name, "", 3.0, &["--inject-compute-delay-us", "2000", "--inject-every", "50"]);
+    let budget_ns = (run.s.daemon.compute_budget_us * 1e3) as u64;
+    let overruns = run.daemon["overruns"].as_u64().unwrap();
+    let replaced: Vec<&TorqueCommand> =
+        run.cmds.iter().filter(|c| c.stop_reason == StopReason::ComputeOverrun as u8).collect();
+    assert!(overruns >= 10, "{name}: only {overruns} overruns");
+    assert_eq!(replaced.len() as u64, overruns, "{name}: overruns and STOP commands disagree");
+    assert!(replaced.iter().all(|c| c.mode == CommandMode::Stop as u8 && c.compute_ns > budget_ns));
+    assert!(
+        run.cmds.iter().filter(|c| is_acting(c)).all(|c| c.compute_ns <= budget_ns),
+        "{name}: late command acted on"
+    );
+    let worst = replaced.iter().map(|c| c.compute_ns).max().unwrap();
+    report(name, None, &[worst], &format!("{overruns} commands replaced by STOP, none acting over budget"));
+}
+
+/// A second daemon while one runs: it cannot publish commands, says why, exits non-zero, and the
+/// running one is not disturbed.
+#[test]
+fn second_daemon_is_refused() {
+    let _serial = serial();
+    let name = "second daemon started";
+    let h = Harness::new("second-daemon");
+    let path = workspace().join("scenarios/paper-experiment.toml");
+    let sys = h.start_system(&path);
+    std::thread::sleep(Duration::from_millis(800));
+    let mut second = h.spawn("daemon-2", "daemon", &["--scenario", path.to_str().unwrap()]);
+    let status = second.wait(Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(500));
+    let statuses = sys.stop();
+    assert!(!status.success(), "{name}: the second daemon ran");
+    let log = h.log("daemon-2");
+    assert!(log.contains("another daemon"), "{name}: unclear error: {log}");
+    assert!(statuses.iter().all(|s| s.success()));
+    let daemon = read_report(&h.dir, "daemon.json");
+    assert_eq!(daemon["deadline_misses"], 0, "{name}: the first daemon was disturbed");
+    report(name, None, &[], "refused (max one command publisher), exit 1, first daemon undisturbed");
+}
+
+/// Wheel feedback missing or stale: STOP within its maximum age plus a frame, then recovery.
+fn feedback_fault(name: &str, kind: &str) {
+    let _serial = serial();
+    let run = run_with(name, &repeated(kind, 100.0, ""), 4.0, &[]);
+    let mut fb: Vec<_> = run.rec.feedback.iter().map(|(_, f)| *f).collect();
+    fb.sort_by_key(|f| f.seq);
+    // Where feedback stopped advancing: a gap in time (stop) or the same stamp again (stale).
+    let mut onsets = Vec::new();
+    for w in fb.windows(2) {
+        let gap = w[1].time_ns.saturating_sub(w[0].time_ns);
+        if (gap > 5 * run.b.tick_ns || w[1].time_ns == w[0].time_ns)
+            && onsets.last().is_none_or(|&o: &u64| w[0].time_ns > o + 500_000_000)
+        {
+            onsets.push(w[0].time_ns);
+        }
+    }
+    assert_eq!(onsets.len(), REPEATS as usize, "{name}: found {} feedback faults", onsets.len());
+    let mut reactions = Vec::new();
+    for &fresh in &onsets {
+        let stop = first_stop_after(&run.cmds, fresh).expect("no STOP");
+        assert_eq!(stop.stop_reason, StopReason::FeedbackStale as u8, "{name}: STOP for another reason");
+        let reaction = stop.publish_time_ns - fresh;
+        assert!(
+            reaction <= run.b.feedback_stop_ns(),
+            "{name}: STOP {reaction} ns after the last fresh feedback"
+        );
+        reactions.push(reaction);
+        let resumed = first_acting_after(&run.cmds, stop.publish_time_ns).expect("never resumed");
+        assert!(resumed.publish_time_ns > fresh + 100_000_000, "{name}: resumed inside the fault");
+    }
+    report(name, Some(run.b.feedback_stop_ns()), &reactions, "STOP (feedback-stale), resumed after the run");
+}
+
+#[test]
+fn wheel_feedback_stops() {
+    feedback_fault("wheel feedback stops 100 ms", "feedback-stop");
+}
+
+#[test]
+fn wheel_feedback_goes_stale() {
+    feedback_fault("wheel feedback stale 100 ms", "feedback-stale");
+}
+
+/// A lying daemon: valid TRACK commands for a while, then non-finite torques and an unknown
+/// mode. The plant refuses each one and its watchdog brakes; the robot comes to rest.
+#[test]
+fn plant_refuses_lying_commands() {
+    let _serial = serial();
+    let name = "commands with NaN torque / unknown mode";
+    let h = Harness::new("liar");
+    let path = workspace().join("scenarios/paper-experiment.toml");
+    let s = Scenario::load(&path).unwrap();
+    let b = Bounds::of(&s);
+    let mut plant = h.spawn("plant-sim", "plant-sim", &["run", "--scenario", path.to_str().unwrap()]);
+    h.wait_ready("robot/plant/truth");
+    let rec = h.record();
+    let ipc = Ipc::in_namespace("liar", &h.namespace).unwrap();
+    let tx = ipc.sender::<TorqueCommand>().unwrap();
+    let cmd = |mode: u8, tau: f64, seq: u64| TorqueCommand {
+        layout_version: TorqueCommand::LAYOUT_VERSION,
+        mode,
+        seq,
+        publish_time_ns: monotonic_ns(),
+        tau_l: tau,
+        tau_r: tau,
+        ..Default::default()
+    };
+    let mut seq = 0;
+    let mut last_valid_ns = 0;
+    for _ in 0..300 {
+        seq += 1;
+        let c = cmd(CommandMode::Track as u8, 0.05, seq);
+        tx.send(&c).unwrap();
+        last_valid_ns = c.publish_time_ns;
+        std::thread::sleep(Duration::from_micros(3030));
+    }
+    for i in 0..300 {
+        seq += 1;
+        let c = if i % 2 == 0 { cmd(CommandMode::Track as u8, f64::NAN, seq) } else { cmd(7, 0.05, seq) };
+        tx.send(&c).unwrap();
+        std::thread::sleep(Duration::from_micros(3030));
+    }
+    let rec = rec.finish();
+    plant.signal(libc::SIGTERM);
+    assert!(plant.wait(Duration::from_secs(10)).success());
+    let fb: Vec<_> = rec.feedback.iter().map(|(_, f)| *f).collect();
+    let rejected = fb.iter().map(|f| f.commands_rejected).max().unwrap();
+    assert!(rejected >= 290, "{name}: the plant refused only {rejected} of 300 lying commands");
+    let tripped = fb.iter().find(|f| f.plant_mode == PlantMode::Watchdog as u8).expect("no watchdog");
+    let reaction = tripped.time_ns - tripped.last_command_receive_ns;
+    assert!(reaction <= b.watchdog_stop_ns(), "{name}: watchdog after {reaction} ns");
+    assert!(
+        tripped.last_command_receive_ns >= last_valid_ns,
+        "the watchdog measured from an invalid command"
+    );
+    let speed = speed_at(&rec, tripped.time_ns);
+    assert!(speed > 0.05, "{name}: the robot was not moving ({speed})");
+    let rest = at_rest_from(&rec, tripped.time_ns).expect("never at rest");
+    assert!(rest - tripped.time_ns <= b.braking_ns(speed));
+    report(
+        name,
+        Some(b.watchdog_stop_ns()),
+        &[reaction],
+        &format!("{rejected} refused, watchdog braked, at rest"),
+    );
+}
+
+/// Which process a signal goes to.
+#[derive(Clone, Copy, PartialEq)]
+enum Target {
+    Bridge,
+    Daemon,
+    Plant,
+}
+
+fn proc_of(sys: &mut System, t: Target) -> &mut tests::system::Proc {
+    match t {
+        Target::Bridge => &mut sys.bridge,
+        Target::Daemon => &mut sys.daemon,
+        Target::Plant => &mut sys.plant,
+    }
+}
+
+/// What a signal to a process must lead to, measured from the messages: the reaction (ns) and
+/// its bound.
+fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u64, u64, f64) {
+    let h = Harness::new("signal");
+    let path = workspace().join("scenarios/paper-experiment.toml");
+    let s = Scenario::load(&path).unwrap();
+    let b = Bounds::of(&s);
+    let rec = h.record();
+    let mut sys = h.start_system(&path);
+    std::thread::sleep(Duration::from_millis(1500));
+    let signalled_ns = monotonic_ns();
+    proc_of(&mut sys, target).signal(sig);
+    if let Some(pause) = resume_after {
+        std::thread::sleep(pause);
+        proc_of(&mut sys, target).signal(libc::SIGCONT);
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let rec = rec.finish();
+    let mut statuses = Vec::new();
+    for t in [Target::Bridge, Target::Daemon, Target::Plant] {
+        let p = proc_of(&mut sys, t);
+        p.signal(libc::SIGTERM);
+        statuses.push((t == target, p.wait(Duration::from_secs(10))));
+    }
+    // Every process not SIGKILLed exits 0 on the final SIGTERM.
+    for (is_target, status) in &statuses {
+        if !(*is_target && sig == libc::SIGKILL) {
+            assert!(status.success(), "exit {status:?}\n{}", h.log("daemon"));
+        }
+    }
+    let cmds = commands(&rec);
+    let (reaction, bound, stop_ns) = match target {
+        Target::Bridge => {
+            // Measured from the last pose the daemon acted on.
+            let last_good = last_acted_capture_before(&cmds, signalled_ns + b.frame_ns).unwrap();
+            let stop = first_stop_after(&cmds, last_good).expect("no STOP");
+            let bound =
+                if sig == libc::SIGTERM { b.frame_ns + 2_000_000 } else { b.pose_deadline_ns + b.frame_ns };
+            if sig == libc::SIGTERM {
+                assert_eq!(
+                    stop.stop_reason,
+                    StopReason::SourceEnded as u8,
+                    "a clean bridge stop is announced"
+                );
+            }
+            (stop.publish_time_ns - last_good, bound, stop.publish_time_ns)
+        }
+        Target::Daemon => {
+            let fb: Vec<_> =
+                rec.feedback.iter().map(|(_, f)| *f).filter(|f| f.time_ns > signalled_ns).collect();
+            if sig == libc::SIGTERM {
+                // A clean daemon stop sends STOP itself: the plant brakes at once.
+                let last = cmds
+                    .iter()
+                    .rev()
+                    .find(|c| c.publish_time_ns > signalled_ns)
+                    .expect("no command after SIGTERM");
+                assert_eq!(last.mode, CommandMode::Stop as u8);
+                assert_eq!(last.stop_reason, StopReason::Shutdown as u8);
+                let braking =
+                    fb.iter().find(|f| f.plant_mode == PlantMode::Brake as u8).expect("plant never braked");
+                (
+                    braking.time_ns.saturating_sub(signalled_ns),
+                    b.pose_deadline_ns + b.frame_ns,
+                    braking.time_ns,
+                )
+            } else {
+                let tripped =
+                    fb.iter().find(|f| f.plant_mode == PlantMode::Watchdog as u8).expect("no watchdog");
+                (tripped.time_ns - tripped.last_command_receive_ns, b.watchdog_stop_ns(), tripped.time_ns)
+            }
+        }
+        Target::Plant => {
+            // The daemon stops on stale feedback; measured from the last feedback it could have had.
+            let last_fb = rec
+                .feedback
+                .iter()
+                .map(|(_, f)| f.time_ns)
+                .filter(|&t| t <= signalled_ns + b.tick_ns)
+                .max()
+                .unwrap();
+            let stop = first_stop_after(&cmds, last_fb).expect("no STOP");
+            assert_eq!(stop.stop_reason, StopReason::FeedbackStale as u8);
+            (stop.publish_time_ns - last_fb, b.feedback_stop_ns(), stop.publish_time_ns)
+        }
+    };
+    assert!(
+        reaction <= bound,
+        "reaction {:.3} ms, bound {:.3} ms",
+        reaction as f64 * 1e-6,
+        bound as f64 * 1e-6
+    );
+    // Nothing acted on a pose older than the maximum age.
+    assert!(
+        cmds.iter()
+            .filter(|c| is_acting(c))
+            .all(|c| c.publish_time_ns - c.pose_capture_time_ns <= b.pose_max_age_ns),
+        "acted on a stale pose"
+    );
+    let mut rest_ms = f64::NAN;
+    if target != Target::Plant && resume_after.is_none() {
+        let speed = speed_at(&rec, stop_ns);
+        assert!(speed > 0.05, "the robot was not moving ({speed})");
+        let rest = at_rest_from(&rec, stop_ns).expect("never at rest");
+        assert!(rest - stop_ns <= b.braking_ns(speed), "not at rest within the braking bound");
+        rest_ms = (rest - stop_ns) as f64 * 1e-6;
+    }
+    if resume_after.is_some() {
+        let resumed = first_acting_after(&cmds, stop_ns).expect("never resumed after SIGCONT");
+        assert!(resumed.publish_time_ns > stop_ns, "resumed");
+    }
+    assert!(h.leftovers().iter().all(|l| sig == libc::SIGKILL || l.is_empty()), "resources left");
+    (reaction, bound, rest_ms)
+}
+
+fn signal_test(name: &str, target: Target, sig: i32, pause: Option<Duration>, outcome: &str) {
+    let _serial = serial();
+    bins();
+    let mut reactions = Vec::new();
+    let mut bound = 0;
+    for _ in 0..REPEATS {
+        let (r, b, _) = signal_fault(target, sig, pause);
+        reactions.push(r);
+        bound = b;
+    }
+    report(name, Some(bound), &reactions, outcome);
+}
+
+const PAUSE: Option<Duration> = Some(Duration::from_millis(300));
+
+#[test]
+fn mocap_bridge_sigkill() {
+    signal_test("mocap-bridge SIGKILL", Target::Bridge, libc::SIGKILL, None, "STOP (pose timeout), at rest");
+}
+
+#[test]
+fn mocap_bridge_sigstop_sigcont() {
+    signal_test(
+        "mocap-bridge SIGSTOP, SIGCONT after 300 ms",
+        Target::Bridge,
+        libc::SIGSTOP,
+        PAUSE,
+        "STOP, resumed after the run",
+    );
+}
+
+#[test]
+fn mocap_bridge_sigterm() {
+    signal_test(
+        "mocap-bridge SIGTERM",
+        Target::Bridge,
+        libc::SIGTERM,
+        None,
+        "end of stream announced: STOP at once, at rest",
+    );
+}
+
+#[test]
+fn daemon_sigkill() {
+    signal_test("daemon SIGKILL", Target::Daemon, libc::SIGKILL, None, "plant watchdog brakes, at rest");
+}
+
+#[test]
+fn daemon_sigstop_sigcont() {
+    signal_test(
+        "daemon SIGSTOP, SIGCONT after 300 ms",
+        Target::Daemon,
+        libc::SIGSTOP,
+        PAUSE,
+        "plant watchdog brakes; stale poses refused; resumed",
+    );
+}
+
+#[test]
+fn daemon_sigterm() {
+    signal_test(
+        "daemon SIGTERM",
+        Target::Daemon,
+        libc::SIGTERM,
+        None,
+        "STOP (shutdown) sent, plant brakes, at rest",
+    );
+}
+
+#[test]
+fn plant_sigkill() {
+    signal_test("plant-sim SIGKILL", Target::Plant, libc::SIGKILL, None, "STOP (feedback stale)");
+}
+
+#[test]
+fn plant_sigstop_sigcont() {
+    signal_test(
+        "plant-sim SIGSTOP, SIGCONT after 300 ms",
+        Target::Plant,
+        libc::SIGSTOP,
+        PAUSE,
+        "STOP (feedback stale), resumed",
+    );
+}
+
+#[test]
+fn plant_sigterm() {
+    signal_test("plant-sim SIGTERM", Target::Plant, libc::SIGTERM, None, "STOP (feedback stale)");
+}
+
+/// A killed process restarted while the others run: no manual cleanup, and the daemon acts
+/// again (after its run of valid poses).
+#[test]
+fn killed_processes_restart_without_manual_cleanup() {
+    let _serial = serial();
+    let path = workspace().join("scenarios/paper-experiment.toml");
+    let path_s = path.to_str().unwrap().to_string();
+    for (name, target) in [("mocap-bridge", Target::Bridge), ("daemon", Target::Daemon)] {
+        let h = Harness::new(&format!("restart-{name}"));
+        let rec = h.record();
+        let mut sys = h.start_system(&path);
+        std::thread::sleep(Duration::from_millis(1000));
+        proc_of(&mut sys, target).signal(libc::SIGKILL);
+        proc_of(&mut sys, target).wait(Duration::from_secs(5));
+        std::thread::sleep(Duration::from_millis(200));
+        let restarted_ns = monotonic_ns();
+        let (bin, args): (&str, Vec<&str>) = match target {
+            Target::Bridge => ("mocap-bridge", vec!["--scenario", &path_s]),
+            _ => ("daemon", vec!["--scenario", &path_s]),
+        };
+        *proc_of(&mut sys, target) = h.spawn(&format!("{name}-2"), bin, &args);
+        std::thread::sleep(Duration::from_millis(1500));
+        let rec = rec.finish();
+        let statuses = sys.stop();
+        assert!(
+            statuses.iter().all(|s| s.success()),
+            "{name} restart: {statuses:?}\n{}",
+            h.log(&format!("{name}-2"))
+        );
+        let cmds = commands(&rec);
+        let resumed =
+            first_acting_after(&cmds, restarted_ns).unwrap_or_else(|| panic!("{name}: never acted again"));
+        report(
+            &format!("{name} SIGKILL, then restarted"),
+            None,
+            &[resumed.publish_time_ns - restarted_ns],
+            "restarted without manual cleanup, TRACK again after the run",
+        );
+    }
+}
+
+/// Broken configuration: the supervisor refuses with the file and the key named, and starts
+/// nothing.
+#[test]
+fn bad_configuration_starts_nothing() {
+    let _serial = serial();
+    bins();
+    let h = Harness::new("badconfig");
+    let base = std::fs::read_to_string(workspace().join("scenarios/paper-experiment.toml")).unwrap();
+    let cases = [
+        ("broken scenario file (syntax)", format!("{base}\n[robot\n"), "scenario.toml"),
+        (
+            "value out of range (negative mass)",
+            base.replace("mass_kg = 1.0", "mass_kg = -1.0"),
+            "robot.mass_kg",
+        ),
+        ("unknown key", base.replace("k_rho = 2.0", "k_rho = 2.0\nk_roh = 1.0"), "controller.k_roh"),
+    ];
+    let check = |name: &str, scenario: &str, needle: &str| {
+        let run_dir = h.dir.join("run");
+        let out = Command::new(workspace().join("supervise.sh"))
+            .args(["--scenario", scenario, "--run-dir", run_dir.to_str().unwrap(), "--duration", "1"])
+            .env(ipc_types::services::NAMESPACE_ENV, &h.namespace)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name}: the supervisor started");
+        assert!(stderr.contains(needle), "{name}: `{needle}` not in: {stderr}");
+        assert!(!run_dir.exists(), "{name}: a run directory was created");
+        assert!(h.leftovers().is_empty(), "{name}: iceoryx2 resources exist");
+        let error = stderr.lines().find(|l| l.starts_with("Error:")).unwrap_or("").trim();
+        report(name, None, &[], &format!("refused, nothing started: {error}"));
+    };
+    for (name, text, needle) in &cases {
+        let file = h.dir.join("scenario.toml");
+        std::fs::write(&file, text).unwrap();
+        check(name, file.to_str().unwrap(), needle);
+    }
+    check("missing scenario file", "/nonexistent/scenario.toml", "/nonexistent/scenario.toml");
+}
