@@ -353,7 +353,7 @@ mod tests {
     #[test]
     fn wrong_layout_is_refused() {
         let mut c = cmd(0, 0.0, NOW);
-        c.layout_version = 2;
+        c.layout_version = TorqueCommand::LAYOUT_VERSION + 1;
         assert_eq!(check().check(&c, 0, NOW), Err(Refusal::Layout));
     }
 }
