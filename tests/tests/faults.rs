@@ -119,12 +119,20 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Vec
     reactions
 }
 
-/// The common case: the fault's poses must be rejected, the robot stopped, and recovered.
-fn invalid_pose_fault(name: &str, kind: &str, duration_ms: f64, extra: &str, original_allowed: bool) {
+/// The common case: the fault's poses must not be acted on, the robot stopped, and recovered.
+/// `all_invalid`: every touched frame is invalid (a burst's late frames may still be fresh).
+fn pose_fault(
+    name: &str,
+    kind: &str,
+    duration_ms: f64,
+    extra: &str,
+    original_allowed: bool,
+    all_invalid: bool,
+) {
     let _serial = serial();
     let run = run_with(name, &repeated(kind, duration_ms, extra), 4.0, &[]);
     assert_eq!(acted_on_touched(&run, original_allowed), 0, "{name}: acted on a faulty pose");
-    let reactions = check_stops_and_recovery(&run, name, true);
+    let reactions = check_stops_and_recovery(&run, name, all_invalid);
     let rejected = run.daemon["poses_rejected"].as_u64().unwrap();
     report(
         name,
@@ -136,57 +144,57 @@ fn invalid_pose_fault(name: &str, kind: &str, duration_ms: f64, extra: &str, ori
 
 #[test]
 fn pose_dropout() {
-    invalid_pose_fault("pose dropout 50 ms", "dropout", 50.0, "", false);
+    pose_fault("pose dropout 50 ms", "dropout", 50.0, "", false, true);
 }
 
 #[test]
 fn pose_stream_frozen() {
-    invalid_pose_fault("frozen stream (same frame repeated) 50 ms", "freeze", 50.0, "", true);
+    pose_fault("frozen stream (same frame repeated) 50 ms", "freeze", 50.0, "", true, true);
 }
 
 #[test]
 fn pose_capture_time_in_the_future() {
-    invalid_pose_fault("capture time 5 ms in the future", "future", 50.0, "offset_ms = 5.0", false);
+    pose_fault("capture time 5 ms in the future", "future", 50.0, "offset_ms = 5.0", false, true);
 }
 
 #[test]
 fn pose_capture_time_going_backwards() {
-    invalid_pose_fault("capture time 8 ms backwards", "backwards", 50.0, "offset_ms = 8.0", false);
+    pose_fault("capture time 8 ms backwards", "backwards", 50.0, "offset_ms = 8.0", false, true);
 }
 
 #[test]
 fn pose_frame_number_repeated() {
-    invalid_pose_fault("frame number repeated", "repeat-frame", 50.0, "", false);
+    pose_fault("frame number repeated", "repeat-frame", 50.0, "", false, true);
 }
 
 #[test]
 fn pose_nan() {
-    invalid_pose_fault("x = NaN", "nan", 50.0, "", false);
+    pose_fault("x = NaN", "nan", 50.0, "", false, true);
 }
 
 #[test]
 fn pose_inf() {
-    invalid_pose_fault("yaw = inf", "inf", 50.0, "", false);
+    pose_fault("yaw = inf", "inf", 50.0, "", false, true);
 }
 
 #[test]
 fn pose_position_jump() {
-    invalid_pose_fault("position jump 1 m", "jump", 50.0, "offset_m = 1.0", false);
+    pose_fault("position jump 1 m", "jump", 50.0, "offset_m = 1.0", false, true);
 }
 
 #[test]
 fn pose_yaw_jump() {
-    invalid_pose_fault("yaw jump 2 rad", "yaw-jump", 50.0, "offset_rad = 2.0", false);
+    pose_fault("yaw jump 2 rad", "yaw-jump", 50.0, "offset_rad = 2.0", false, true);
 }
 
 #[test]
 fn pose_not_tracked() {
-    invalid_pose_fault("frames flagged not tracked", "not-tracked", 50.0, "", false);
+    pose_fault("frames flagged not tracked", "not-tracked", 50.0, "", false, true);
 }
 
 #[test]
 fn pose_burst() {
-    invalid_pose_fault("burst: 30 ms of frames at once", "burst", 30.0, "", false);
+    pose_fault("burst: 30 ms of frames at once", "burst", 30.0, "", false, false);
 }
 
 /// Reordered pairs: every other frame arrives late and is refused; the in-order ones keep the
