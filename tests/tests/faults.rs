@@ -470,20 +470,26 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
     }
     let cmds = commands(&rec);
     let (reaction, bound, stop_ns) = match target {
+        Target::Bridge if sig == libc::SIGTERM => {
+            // A clean stop announces the end of the stream in the next frame's slot: STOP within
+            // two frames (that slot, and one of wake-ups) of the last pose published.
+            let last_pose = rec
+                .poses
+                .iter()
+                .map(|(_, p)| p)
+                .filter(|p| p.quality & ipc_types::messages::quality::VALID != 0)
+                .map(|p| p.publish_time_ns)
+                .max()
+                .unwrap();
+            let stop = first_stop_after(&cmds, last_pose).expect("no STOP");
+            assert_eq!(stop.stop_reason, StopReason::SourceEnded as u8, "a clean bridge stop is announced");
+            (stop.publish_time_ns - last_pose, 2 * b.frame_ns, stop.publish_time_ns)
+        }
         Target::Bridge => {
             // Measured from the last pose the daemon acted on.
             let last_good = last_acted_capture_before(&cmds, signalled_ns + b.frame_ns).unwrap();
             let stop = first_stop_after(&cmds, last_good).expect("no STOP");
-            let bound =
-                if sig == libc::SIGTERM { b.frame_ns + 2_000_000 } else { b.pose_deadline_ns + b.frame_ns };
-            if sig == libc::SIGTERM {
-                assert_eq!(
-                    stop.stop_reason,
-                    StopReason::SourceEnded as u8,
-                    "a clean bridge stop is announced"
-                );
-            }
-            (stop.publish_time_ns - last_good, bound, stop.publish_time_ns)
+            (stop.publish_time_ns - last_good, b.pose_deadline_ns + b.frame_ns, stop.publish_time_ns)
         }
         Target::Daemon => {
             let fb: Vec<_> =
