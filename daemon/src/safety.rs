@@ -188,8 +188,7 @@ impl SafetyLoop {
     pub fn control(&mut self, sink: &mut impl FnMut(Telemetry)) -> Option<TorqueCommand> {
         let (pose, received) = self.fresh.take()?;
         let Some(fb) = self.feedback.filter(|f| {
-            f.time_ns <= received + self.p.feedback_max_age_ns
-                && received.saturating_sub(f.time_ns) <= self.p.feedback_max_age_ns
+            f.time_ns <= received + self.p.feedback_max_age_ns && received <= self.feedback_deadline_ns(f)
         }) else {
             self.counters.feedback_stale += 1;
             self.enter_stop(StopReason::FeedbackStale, received, sink);
@@ -270,6 +269,13 @@ impl SafetyLoop {
             self.valid_run = 0;
             self.enter_stop(StopReason::PoseTimeout, now_ns, sink);
         }
+        // Feedback going stale stops the robot when it happens, not at the next pose.
+        if self.mode != CommandMode::Stop
+            && self.feedback.is_some_and(|f| now_ns > self.feedback_deadline_ns(&f))
+        {
+            self.counters.feedback_stale += 1;
+            self.enter_stop(StopReason::FeedbackStale, now_ns, sink);
+        }
         let repeat_due =
             self.mode == CommandMode::Stop && now_ns >= self.last_publish_ns + self.p.stop_repeat_ns;
         if std::mem::take(&mut self.stop_now) || repeat_due {
@@ -278,11 +284,19 @@ impl SafetyLoop {
         None
     }
 
+    /// Until when the latest feedback counts as fresh.
+    fn feedback_deadline_ns(&self, f: &ActuatorFeedback) -> u64 {
+        f.time_ns + self.p.feedback_max_age_ns
+    }
+
     /// When the loop must wake up at the latest, whatever arrives.
     pub fn next_wakeup_ns(&self) -> u64 {
         let mut t = u64::MAX;
         if self.streaming {
             t = t.min(self.deadline_ns);
+        }
+        if let Some(f) = self.feedback.filter(|_| self.mode != CommandMode::Stop) {
+            t = t.min(self.feedback_deadline_ns(&f) + 1);
         }
         if self.mode == CommandMode::Stop || self.stop_now {
             t = t.min(self.last_publish_ns + self.p.stop_repeat_ns);
@@ -339,5 +353,197 @@ impl SafetyLoop {
             self.mode = to;
             self.reason = reason;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::messages::quality;
+
+    const FRAME: u64 = 3_030_303;
+    const T0: u64 = 10_000_000_000;
+
+    fn scenario() -> scenario::Scenario {
+        scenario::Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-experiment.toml"))
+            .unwrap()
+    }
+
+    struct Rig {
+        core: SafetyLoop,
+        frame: u64,
+        now: u64,
+        events: Vec<Telemetry>,
+    }
+
+    impl Rig {
+        fn new() -> Self {
+            Self::with(scenario())
+        }
+
+        fn with(s: scenario::Scenario) -> Self {
+            Self {
+                core: SafetyLoop::new(&s, ControllerKind::ClfCbfQp),
+                frame: 0,
+                now: T0,
+                events: Vec::new(),
+            }
+        }
+
+        /// One frame: fresh feedback, a pose (valid unless `bad`), control, timers.
+        fn tick(&mut self, bad: bool) -> Vec<TorqueCommand> {
+            self.now += FRAME;
+            self.core.feedback(ActuatorFeedback {
+                layout_version: ActuatorFeedback::LAYOUT_VERSION,
+                time_ns: self.now,
+                ..Default::default()
+            });
+            self.pose_only(bad)
+        }
+
+        /// A frame's pose without new feedback.
+        fn pose_only(&mut self, bad: bool) -> Vec<TorqueCommand> {
+            self.frame += 1;
+            let pose = MocapPose {
+                layout_version: MocapPose::LAYOUT_VERSION,
+                stream_id: 1,
+                frame: self.frame,
+                capture_time_ns: self.now,
+                x: if bad { f64::NAN } else { -1.0 },
+                y: 1.0,
+                quality: quality::VALID,
+                ..Default::default()
+            };
+            let mut sink = |e| self.events.push(e);
+            self.core.pose(&pose, self.now, &mut sink);
+            let mut out: Vec<TorqueCommand> = self.core.control(&mut sink).into_iter().collect();
+            out.extend(self.core.timers(self.now, &mut sink));
+            out.into_iter().map(|c| self.core.seal(c, self.now)).collect()
+        }
+
+        /// Time passes with nothing arriving.
+        fn silence(&mut self, ns: u64) -> Vec<TorqueCommand> {
+            self.now += ns;
+            let mut sink = |e| self.events.push(e);
+            self.core.timers(self.now, &mut sink).into_iter().collect()
+        }
+
+        fn acting(&mut self) -> bool {
+            let cmds = self.tick(false);
+            cmds.iter().any(|c| c.mode == CommandMode::Track as u8)
+        }
+    }
+
+    fn resumed_rig() -> Rig {
+        resumed(Rig::new())
+    }
+
+    fn resumed(mut r: Rig) -> Rig {
+        for _ in 0..40 {
+            r.tick(false);
+        }
+        assert_eq!(r.core.mode(), CommandMode::Track);
+        r
+    }
+
+    #[test]
+    fn starts_stopped_and_tracks_after_the_run_of_valid_poses() {
+        let mut r = Rig::new();
+        let resume = scenario().daemon.resume_after_valid_poses;
+        for i in 1..resume {
+            assert!(!r.acting(), "acted after {i} poses");
+        }
+        assert!(r.acting(), "no TRACK after {resume} valid poses");
+    }
+
+    #[test]
+    fn missing_poses_stop_at_the_deadline_and_repeat() {
+        let mut r = resumed_rig();
+        assert!(r.silence(9_000_000).is_empty(), "STOP before the deadline");
+        let stop = r.silence(1_100_000);
+        assert_eq!(stop.len(), 1);
+        assert_eq!(stop[0].stop_reason, StopReason::PoseTimeout as u8);
+        assert_eq!(r.core.counters().deadline_misses, 1);
+        let repeated = r.silence(10_000_000);
+        assert_eq!(repeated.first().map(|c| c.mode), Some(CommandMode::Stop as u8), "STOP not repeated");
+    }
+
+    #[test]
+    fn rejected_poses_stop_after_the_configured_run() {
+        // With the default 10 ms deadline the pose timeout comes first (three frames); a longer
+        // deadline lets the run of rejections decide.
+        let mut s = scenario();
+        s.daemon.pose_deadline_ms = 100.0;
+        let mut r = resumed(Rig::with(s));
+        let max = scenario().daemon.max_consecutive_rejections;
+        for _ in 1..max {
+            assert!(r.tick(true).is_empty(), "a rejected pose produced a command");
+        }
+        let stop = r.tick(true);
+        assert_eq!(stop[0].stop_reason, StopReason::TooManyRejections as u8);
+        assert_eq!(r.core.counters().poses_rejected, max as u64);
+    }
+
+    #[test]
+    fn stale_feedback_stops_by_its_own_deadline() {
+        let mut r = resumed_rig();
+        // Feedback stops while poses go on: the STOP comes when the feedback expires, between
+        // two poses, not at the next one.
+        let last_fb = r.now;
+        let max_age = (scenario().daemon.feedback_max_age_ms * 1e6) as u64;
+        while r.now + FRAME <= last_fb + max_age {
+            r.now += FRAME;
+            assert!(r.pose_only(false).iter().all(|c| c.mode == CommandMode::Track as u8));
+        }
+        assert_eq!(r.core.next_wakeup_ns(), last_fb + max_age + 1);
+        let stop = r.silence(last_fb + max_age + 1 - r.now);
+        assert_eq!(stop[0].stop_reason, StopReason::FeedbackStale as u8);
+    }
+
+    #[test]
+    fn an_overrun_replaces_the_command_by_stop() {
+        let mut r = resumed_rig();
+        r.now += FRAME;
+        r.frame += 1;
+        let mut sink = |_| {};
+        r.core.feedback(ActuatorFeedback {
+            layout_version: ActuatorFeedback::LAYOUT_VERSION,
+            time_ns: r.now,
+            ..Default::default()
+        });
+        let pose = MocapPose {
+            layout_version: MocapPose::LAYOUT_VERSION,
+            stream_id: 1,
+            frame: r.frame,
+            capture_time_ns: r.now,
+            x: -1.0,
+            y: 1.0,
+            quality: quality::VALID,
+            ..Default::default()
+        };
+        r.core.pose(&pose, r.now, &mut sink);
+        let cmd = r.core.control(&mut sink).unwrap();
+        assert_eq!(cmd.mode, CommandMode::Track as u8);
+        let budget = (scenario().daemon.compute_budget_us * 1e3) as u64;
+        let sealed = r.core.seal(cmd, r.now + budget + 1);
+        assert_eq!(sealed.mode, CommandMode::Stop as u8);
+        assert_eq!(sealed.stop_reason, StopReason::ComputeOverrun as u8);
+        assert_eq!(r.core.counters().overruns, 1);
+    }
+
+    #[test]
+    fn end_of_stream_stops_at_once_without_a_deadline_miss() {
+        let mut r = resumed_rig();
+        let end = MocapPose {
+            layout_version: MocapPose::LAYOUT_VERSION,
+            quality: quality::END_OF_STREAM,
+            ..Default::default()
+        };
+        let mut sink = |_| {};
+        r.core.pose(&end, r.now, &mut sink);
+        let stop = r.core.timers(r.now, &mut sink).unwrap();
+        assert_eq!(stop.stop_reason, StopReason::SourceEnded as u8);
+        r.silence(100_000_000);
+        assert_eq!(r.core.counters().deadline_misses, 0);
     }
 }
