@@ -6,7 +6,7 @@ use std::path::PathBuf;
 pub enum ConfigError {
     #[error("{file}: cannot read: {source}")]
     Read { file: PathBuf, source: std::io::Error },
-    #[error("{file}: key `{key}`: {message}")]
+    #[error("{file}: {}{message}", if key.is_empty() { String::new() } else { format!("key `{key}`: ") })]
     Parse { file: PathBuf, key: String, message: String },
     #[error("{file}: key `{key}`: {reason}")]
     Invalid { file: PathBuf, key: String, reason: String },

@@ -71,7 +71,8 @@ impl Scenario {
         let scenario: Scenario =
             serde_path_to_error::deserialize(deserializer).map_err(|e| ConfigError::Parse {
                 file: file.clone(),
-                key: e.path().to_string(),
+                // A key missing at the top level has the path "."
+                key: Some(e.path().to_string()).filter(|p| p != ".").unwrap_or_default(),
                 message: e.inner().to_string(),
             })?;
         scenario.validate().map_err(|(key, reason)| ConfigError::Invalid { file, key, reason })?;
