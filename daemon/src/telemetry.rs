@@ -20,12 +20,7 @@ pub const CSV_HEADER: &str = "publish_time_ns,seq,mode,stop_reason,region,pose_f
 pose_publish_time_ns,pose_receive_time_ns,compute_ns,tau_l,tau_r,h,V";
 
 fn mode_name(m: u8) -> &'static str {
-    match CommandMode::try_from(m) {
-        Ok(CommandMode::Track) => "TRACK",
-        Ok(CommandMode::Stop) => "STOP",
-        Ok(CommandMode::Hold) => "HOLD",
-        Err(_) => "?",
-    }
+    CommandMode::from_u8(m).map_or("?", CommandMode::name)
 }
 
 /// Runs until the channel is closed (the loop ended).

@@ -31,6 +31,33 @@ macro_rules! message {
     };
 }
 
+/// A `u8` on the wire with named values: the enum, `ALL` (in wire order), `from_u8` (`None`
+/// for a value no variant has) and `name` (for logs and tools).
+macro_rules! wire_enum {
+    ($(#[$m:meta])* pub enum $name:ident { $($(#[$vm:meta])* $variant:ident = $value:literal => $text:literal,)* }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        #[repr(u8)]
+        pub enum $name {
+            $($(#[$vm])* $variant = $value,)*
+        }
+
+        impl $name {
+            pub const ALL: &[$name] = &[$($name::$variant),*];
+
+            pub fn from_u8(v: u8) -> Option<Self> {
+                Self::ALL.iter().copied().find(|x| *x as u8 == v)
+            }
+
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($name::$variant => $text,)*
+                }
+            }
+        }
+    };
+}
+
 /// Bits of [`MocapPose::quality`].
 pub mod quality {
     /// The motion-capture system tracked the body in this frame.
@@ -65,90 +92,42 @@ pub struct MocapPose {
 }
 message!(MocapPose, version 1, topic "robot/mocap/pose", buffer 8, history 0);
 
-/// What the daemon asks of the motors.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum CommandMode {
-    /// Apply `tau_l`, `tau_r`.
-    Track = 0,
-    /// Brake to rest with the motor driver's own law (a fault or no valid data).
-    Stop = 1,
-    /// Parked at the goal: brake and hold.
-    Hold = 2,
-}
-
-impl TryFrom<u8> for CommandMode {
-    type Error = u8;
-    fn try_from(v: u8) -> Result<Self, u8> {
-        match v {
-            0 => Ok(Self::Track),
-            1 => Ok(Self::Stop),
-            2 => Ok(Self::Hold),
-            other => Err(other),
-        }
+wire_enum! {
+    /// What the daemon asks of the motors.
+    pub enum CommandMode {
+        /// Apply `tau_l`, `tau_r`.
+        Track = 0 => "TRACK",
+        /// Brake to rest with the motor driver's own law (a fault or no valid data).
+        Stop = 1 => "STOP",
+        /// Parked at the goal: brake and hold.
+        Hold = 2 => "HOLD",
     }
 }
 
-/// Why the daemon is in STOP.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum StopReason {
-    None = 0,
-    /// No pose received yet.
-    WaitingForPoses = 1,
-    /// No fresh pose within the pose deadline.
-    PoseTimeout = 2,
-    /// Too many rejected poses in a row.
-    TooManyRejections = 3,
-    /// The control step took longer than its budget.
-    ComputeOverrun = 4,
-    /// Wheel feedback missing or too old.
-    FeedbackStale = 5,
-    /// The controller produced a non-finite command.
-    InvalidOutput = 6,
-    /// No input satisfies every constraint (contradicting obstacles).
-    QpInfeasible = 7,
-    /// The daemon is shutting down.
-    Shutdown = 8,
-    /// The pose source ended its stream cleanly.
-    SourceEnded = 9,
-    /// Faults cleared; waiting for the configured run of valid poses.
-    Recovering = 10,
-}
-
-impl StopReason {
-    pub const ALL: [StopReason; 11] = [
-        Self::None,
-        Self::WaitingForPoses,
-        Self::PoseTimeout,
-        Self::TooManyRejections,
-        Self::ComputeOverrun,
-        Self::FeedbackStale,
-        Self::InvalidOutput,
-        Self::QpInfeasible,
-        Self::Shutdown,
-        Self::SourceEnded,
-        Self::Recovering,
-    ];
-
-    pub fn from_u8(v: u8) -> Option<Self> {
-        Self::ALL.get(v as usize).copied()
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::WaitingForPoses => "waiting-for-poses",
-            Self::PoseTimeout => "pose-timeout",
-            Self::TooManyRejections => "too-many-rejections",
-            Self::ComputeOverrun => "compute-overrun",
-            Self::FeedbackStale => "feedback-stale",
-            Self::InvalidOutput => "invalid-output",
-            Self::QpInfeasible => "qp-infeasible",
-            Self::Shutdown => "shutdown",
-            Self::SourceEnded => "source-ended",
-            Self::Recovering => "recovering",
-        }
+wire_enum! {
+    /// Why the daemon is in STOP.
+    pub enum StopReason {
+        None = 0 => "none",
+        /// No pose received yet.
+        WaitingForPoses = 1 => "waiting-for-poses",
+        /// No fresh pose within the pose deadline.
+        PoseTimeout = 2 => "pose-timeout",
+        /// Too many rejected poses in a row.
+        TooManyRejections = 3 => "too-many-rejections",
+        /// The control step took longer than its budget.
+        ComputeOverrun = 4 => "compute-overrun",
+        /// Wheel feedback missing or too old.
+        FeedbackStale = 5 => "feedback-stale",
+        /// The controller produced a non-finite command.
+        InvalidOutput = 6 => "invalid-output",
+        /// No input satisfies every constraint (contradicting obstacles).
+        QpInfeasible = 7 => "qp-infeasible",
+        /// The daemon is shutting down.
+        Shutdown = 8 => "shutdown",
+        /// The pose source ended its stream cleanly.
+        SourceEnded = 9 => "source-ended",
+        /// Faults cleared; waiting for the configured run of valid poses.
+        Recovering = 10 => "recovering",
     }
 }
 
@@ -187,23 +166,17 @@ pub struct TorqueCommand {
 }
 message!(TorqueCommand, version 2, topic "robot/daemon/command", buffer 8, history 0);
 
-/// What the plant's motors are doing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum PlantMode {
-    /// No command accepted yet: braking.
-    Idle = 0,
-    /// Applying commanded torques.
-    Track = 1,
-    /// Braking on a STOP or HOLD command.
-    Brake = 2,
-    /// Braking because no valid command arrived within the watchdog timeout.
-    Watchdog = 3,
-}
-
-impl PlantMode {
-    pub fn from_u8(v: u8) -> Option<Self> {
-        [Self::Idle, Self::Track, Self::Brake, Self::Watchdog].get(v as usize).copied()
+wire_enum! {
+    /// What the plant's motors are doing.
+    pub enum PlantMode {
+        /// No command accepted yet: braking.
+        Idle = 0 => "idle",
+        /// Applying commanded torques.
+        Track = 1 => "track",
+        /// Braking on a STOP or HOLD command.
+        Brake = 2 => "brake",
+        /// Braking because no valid command arrived within the watchdog timeout.
+        Watchdog = 3 => "watchdog",
     }
 }
 
@@ -258,56 +231,28 @@ pub struct PlantState {
 message!(PlantState, version 1, topic "robot/plant/truth", buffer 4, history 1);
 
 /// Number of [`RejectReason`]s, the length of [`DaemonStatus::rejected_by_reason`].
-pub const REJECT_REASONS: usize = 9;
+pub const REJECT_REASONS: usize = RejectReason::ALL.len();
 
-/// Why a pose was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum RejectReason {
-    /// Wrong layout version.
-    Layout = 0,
-    /// The mocap system flagged the frame as not tracked.
-    NotTracked = 1,
-    NonFinite = 2,
-    /// Older than the maximum age on arrival.
-    TooOld = 3,
-    /// Captured in the future by more than the clock tolerance.
-    FromTheFuture = 4,
-    /// Frame number not above the last accepted one.
-    OutOfOrder = 5,
-    /// Same frame number as the last accepted one.
-    Repeated = 6,
-    /// Capture time not after the last accepted one.
-    TimeWentBackwards = 7,
-    /// Position or heading changed faster than the robot can move.
-    Jump = 8,
-}
-
-impl RejectReason {
-    pub const ALL: [RejectReason; REJECT_REASONS] = [
-        Self::Layout,
-        Self::NotTracked,
-        Self::NonFinite,
-        Self::TooOld,
-        Self::FromTheFuture,
-        Self::OutOfOrder,
-        Self::Repeated,
-        Self::TimeWentBackwards,
-        Self::Jump,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Layout => "layout",
-            Self::NotTracked => "not-tracked",
-            Self::NonFinite => "non-finite",
-            Self::TooOld => "too-old",
-            Self::FromTheFuture => "from-the-future",
-            Self::OutOfOrder => "out-of-order",
-            Self::Repeated => "repeated",
-            Self::TimeWentBackwards => "time-went-backwards",
-            Self::Jump => "jump",
-        }
+wire_enum! {
+    /// Why a pose was refused.
+    pub enum RejectReason {
+        /// Wrong layout version.
+        Layout = 0 => "layout",
+        /// The mocap system flagged the frame as not tracked.
+        NotTracked = 1 => "not-tracked",
+        NonFinite = 2 => "non-finite",
+        /// Older than the maximum age on arrival.
+        TooOld = 3 => "too-old",
+        /// Captured in the future by more than the clock tolerance.
+        FromTheFuture = 4 => "from-the-future",
+        /// Frame number not above the last accepted one (or the stream reset its numbering).
+        OutOfOrder = 5 => "out-of-order",
+        /// Same frame number as the last accepted one.
+        Repeated = 6 => "repeated",
+        /// Capture time not after the last accepted one.
+        TimeWentBackwards = 7 => "time-went-backwards",
+        /// Position or heading changed faster than the robot can move.
+        Jump = 8 => "jump",
     }
 }
 

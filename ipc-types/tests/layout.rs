@@ -65,15 +65,17 @@ fn daemon_status_layout() {
 
 #[test]
 fn enums_round_trip_through_their_wire_values() {
-    for m in [CommandMode::Track, CommandMode::Stop, CommandMode::Hold] {
-        assert_eq!(CommandMode::try_from(m as u8), Ok(m));
+    for m in CommandMode::ALL {
+        assert_eq!(CommandMode::from_u8(*m as u8), Some(*m));
     }
-    assert_eq!(CommandMode::try_from(3), Err(3));
+    assert_eq!(CommandMode::from_u8(3), None);
     for r in StopReason::ALL {
-        assert_eq!(StopReason::from_u8(r as u8), Some(r));
+        assert_eq!(StopReason::from_u8(*r as u8), Some(*r));
     }
+    // Counters are indexed by the reason's wire value.
     for (i, r) in RejectReason::ALL.iter().enumerate() {
         assert_eq!(*r as usize, i);
     }
+    assert_eq!(REJECT_REASONS, 9);
     assert_eq!(PlantMode::from_u8(PlantMode::Watchdog as u8), Some(PlantMode::Watchdog));
 }

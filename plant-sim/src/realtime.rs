@@ -54,7 +54,7 @@ impl CommandCheck {
         if cmd.layout_version != TorqueCommand::LAYOUT_VERSION {
             return Err(Refusal::Layout);
         }
-        let mode = CommandMode::try_from(cmd.mode).map_err(Refusal::UnknownMode)?;
+        let mode = CommandMode::from_u8(cmd.mode).ok_or(Refusal::UnknownMode(cmd.mode))?;
         if mode == CommandMode::Track && !(cmd.tau_l.is_finite() && cmd.tau_r.is_finite()) {
             return Err(Refusal::NonFiniteTorque);
         }

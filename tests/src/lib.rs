@@ -1,5 +1,6 @@
 //! Shared pieces of the oracles, system tests and benchmarks.
 
+pub mod counting_alloc;
 pub mod faults;
 pub mod latency;
 pub mod qp_oracle;

@@ -7,8 +7,6 @@
 //! that one small allocation; everything else in the loop (receive, notify, listener, `ppoll`,
 //! validation, the controller, the telemetry channel) allocates nothing. The test pins both.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -19,26 +17,7 @@ use ipc_types::services::{Ipc, NAMESPACE_ENV};
 use mocap_bridge::bridge::{self, Pacing};
 use mocap_bridge::source::SimSource;
 use scenario::Scenario;
-
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|a| a.set(a.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use tests::counting_alloc::{Counting, allocations};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -48,11 +27,11 @@ fn allocations_per_send() -> u64 {
     let ipc = Ipc::new("send-probe").unwrap();
     let tx = ipc.sender::<ipc_types::messages::DaemonStatus>().unwrap();
     tx.send(&Default::default()).unwrap();
-    let before = ALLOCATIONS.with(|a| a.get());
+    let before = allocations();
     for _ in 0..100 {
         tx.send(&Default::default()).unwrap();
     }
-    (ALLOCATIONS.with(|a| a.get()) - before) / 100
+    (allocations() - before) / 100
 }
 
 #[test]
@@ -78,7 +57,7 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
             let (mut at_warm_up, mut at_last) = ((0, 0), (0, 0));
             let mut observe = |published: u64| {
                 cycles += 1;
-                let now = (ALLOCATIONS.with(|a| a.get()), published);
+                let now = (allocations(), published);
                 if cycles == WARM_UP {
                     at_warm_up = now;
                 }

@@ -45,7 +45,7 @@ impl Line for MocapPose {
 
 impl Line for TorqueCommand {
     fn line(&self) -> String {
-        let mode = CommandMode::try_from(self.mode).map_or_else(|m| format!("?{m}"), |m| format!("{m:?}"));
+        let mode = CommandMode::from_u8(self.mode).map_or("?", CommandMode::name);
         let reason = StopReason::from_u8(self.stop_reason).map_or("?", StopReason::name);
         format!(
             "seq {} {mode} ({reason}) frame {} tau_l {:+.5} tau_r {:+.5} region {} h {:.4} V {:.3e} compute {} us age {} us",
@@ -64,7 +64,7 @@ impl Line for TorqueCommand {
 
 impl Line for ActuatorFeedback {
     fn line(&self) -> String {
-        let mode = PlantMode::from_u8(self.plant_mode).map_or_else(|| "?".into(), |m| format!("{m:?}"));
+        let mode = PlantMode::from_u8(self.plant_mode).map_or("?", PlantMode::name);
         format!(
             "seq {} {mode} wheels {:+.3} {:+.3} rad/s v {:+.4} omega {:+.4} applied {:+.5} {:+.5} last cmd {} rejected {}",
             self.seq,
@@ -91,7 +91,7 @@ impl Line for PlantState {
 
 impl Line for DaemonStatus {
     fn line(&self) -> String {
-        let mode = CommandMode::try_from(self.mode).map_or_else(|m| format!("?{m}"), |m| format!("{m:?}"));
+        let mode = CommandMode::from_u8(self.mode).map_or("?", CommandMode::name);
         let reason = StopReason::from_u8(self.stop_reason).map_or("?", StopReason::name);
         format!(
             "{mode} ({reason}) poses {} rejected {} deadline misses {} overruns {} stops {} commands {} dropped {} compute p50 {} p99 {} max {} us",
