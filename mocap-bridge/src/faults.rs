@@ -45,15 +45,19 @@ impl Injector {
                 })
             })
             .collect();
+        // Buffers sized once, so applying faults does not allocate; without faults, nothing
+        // is held or logged and one outgoing frame is all there is.
+        let scheduled = !windows.is_empty();
+        let room = |n: usize| if scheduled { n } else { 0 };
         Self {
             started: vec![false; windows.len()],
             windows,
             start_ns,
             last_clean: None,
-            held: Vec::with_capacity(1024),
+            held: Vec::with_capacity(room(1024)),
             reset_from: None,
-            out: Vec::with_capacity(1024),
-            log: Vec::with_capacity(1 << 16),
+            out: Vec::with_capacity(room(1024).max(1)),
+            log: Vec::with_capacity(room(1 << 16)),
         }
     }
 

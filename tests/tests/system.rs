@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use ipc_types::messages::{CommandMode, PlantMode};
 use scenario::Scenario;
-use tests::faults::{Bounds, at_rest_from};
-use tests::system::{Harness, Recording, bins, report, serial, workspace};
+use tests::faults::{Bounds, at_rest_from, commands, first_stop_after};
+use tests::system::{Harness, bins, report, serial, workspace};
 
 fn experiment() -> (std::path::PathBuf, Scenario) {
     let path = workspace().join("scenarios/paper-experiment.toml");
@@ -50,17 +50,6 @@ fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
     assert_eq!(h.leftovers(), Vec::<String>::new(), "iceoryx2 resources left after a clean stop");
 }
 
-/// First STOP command published after `after_ns`, and the last TRACK/HOLD before it.
-fn first_stop_after(rec: &Recording, after_ns: u64) -> (u64, u64) {
-    let stop = rec
-        .commands
-        .iter()
-        .map(|(_, c)| c)
-        .find(|c| c.publish_time_ns > after_ns && c.mode == CommandMode::Stop as u8)
-        .expect("no STOP after the fault");
-    (stop.publish_time_ns, stop.seq)
-}
-
 /// Killing the pose source mid-run: the daemon publishes STOP within the pose deadline plus one
 /// frame of the last pose, and the plant comes to rest within the braking bound.
 #[test]
@@ -79,7 +68,9 @@ fn killing_the_mocap_bridge_stops_the_robot_within_the_pose_deadline() {
     assert!(statuses[1].success() && statuses[2].success(), "daemon and plant must survive: {statuses:?}");
 
     let (_, last_pose) = *rec.poses.last().expect("no poses recorded");
-    let (stop_ns, _) = first_stop_after(&rec, last_pose.publish_time_ns);
+    let stop_ns = first_stop_after(&commands(&rec), last_pose.publish_time_ns)
+        .expect("no STOP after the fault")
+        .publish_time_ns;
     let frame_ns = (1e9 / s.timing.control_rate_hz) as u64;
     let bound = (s.daemon.pose_deadline_ms * 1e6) as u64 + frame_ns;
     let reaction = stop_ns - last_pose.capture_time_ns;
