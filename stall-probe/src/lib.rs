@@ -1,0 +1,195 @@
+//! The machine's own stalls, measured beside a run. A thread sleeps to absolute 1 ms deadlines
+//! (as cyclictest does) and records every wake-up later than a threshold: on these VMs the whole
+//! machine pauses for several ms a few times a minute, and a deadline miss of the system is
+//! explained only when such a stall overlaps it.
+//!
+//! A stall is kept as the interval in which the probe could not run: from its previous wake-up
+//! (the last instant it is known to have run) to the late wake-up. The probe cannot see a pause
+//! shorter than its threshold, nor one inside its own sleep that ends before its deadline.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+
+use ipc_types::clock::{monotonic_ns, sleep_until_ns};
+use serde::{Deserialize, Serialize};
+
+/// File name of the probe's report in a run directory.
+pub const REPORT_FILE: &str = "stalls.json";
+
+/// How many stalls a report keeps (about an hour of the stalls seen here); more are counted.
+const MAX_STALLS: usize = 10_000;
+
+/// An interval in which the probe could not run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Stall {
+    /// The probe's previous wake-up: the stall began after it.
+    pub from_ns: u64,
+    /// The late wake-up.
+    pub to_ns: u64,
+    /// How late that wake-up was against its deadline.
+    pub late_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    /// Sleep period: the resolution of what the probe sees.
+    pub period_ns: u64,
+    /// A wake-up this late or later is a stall.
+    pub threshold_ns: u64,
+    /// SCHED_FIFO priority of the probe's thread (0: the default policy). Above every real-time
+    /// thread, its stalls are only what no user thread could avoid (a paused VM, the kernel).
+    pub fifo_priority: u8,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self { period_ns: 1_000_000, threshold_ns: 1_000_000, fifo_priority: 0 }
+    }
+}
+
+/// What the probe saw.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    pub config: Config,
+    /// Whether the SCHED_FIFO priority was applied (false: refused or not asked for).
+    pub fifo_applied: bool,
+    pub from_ns: u64,
+    pub to_ns: u64,
+    pub wakeups: u64,
+    pub latency_p50_us: f64,
+    pub latency_p99_us: f64,
+    pub worst_latency_us: f64,
+    pub stalls: Vec<Stall>,
+    /// Stalls past [`MAX_STALLS`], counted only.
+    pub stalls_not_kept: u64,
+}
+
+impl Report {
+    /// Total stall time overlapping `[from_ns, to_ns]`.
+    pub fn overlap_ns(&self, from_ns: u64, to_ns: u64) -> u64 {
+        overlap_ns(&self.stalls, from_ns, to_ns)
+    }
+
+    /// Whether the probe watched all of `[from_ns, to_ns]` (outside it, nothing is known).
+    pub fn covers(&self, from_ns: u64, to_ns: u64) -> bool {
+        self.from_ns <= from_ns && to_ns <= self.to_ns
+    }
+
+    pub fn write(&self, path: &Path) -> anyhow::Result<()> {
+        std::fs::write(path, serde_json::to_string_pretty(self)?)?;
+        Ok(())
+    }
+
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)?;
+        Ok(serde_json::from_str(&text)?)
+    }
+}
+
+/// Total time of `stalls` inside `[from_ns, to_ns]`.
+pub fn overlap_ns(stalls: &[Stall], from_ns: u64, to_ns: u64) -> u64 {
+    stalls.iter().map(|s| s.to_ns.min(to_ns).saturating_sub(s.from_ns.max(from_ns))).sum()
+}
+
+/// The probe loop on the calling thread, until `stop` is set.
+pub fn run(config: Config, stop: &AtomicBool) -> Report {
+    let fifo_applied = config.fifo_priority > 0 && set_fifo(config.fifo_priority);
+    let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
+    let mut stalls = Vec::with_capacity(MAX_STALLS);
+    let mut not_kept = 0;
+    let start = monotonic_ns();
+    let mut last_woke = start;
+    let mut due = start + config.period_ns;
+    let mut wakeups = 0;
+    while !stop.load(Ordering::Relaxed) {
+        sleep_until_ns(due);
+        let woke = monotonic_ns();
+        let late = woke - due;
+        wakeups += 1;
+        hist.saturating_record(late.max(1));
+        if late >= config.threshold_ns {
+            if stalls.len() < MAX_STALLS {
+                stalls.push(Stall { from_ns: last_woke, to_ns: woke, late_ns: late });
+            } else {
+                not_kept += 1;
+            }
+        }
+        last_woke = woke;
+        // The next deadline after now: a long stall is one stall, not a burst of late wake-ups.
+        due += config.period_ns * ((woke - due) / config.period_ns + 1);
+    }
+    let us = |ns: u64| ns as f64 * 1e-3;
+    Report {
+        config,
+        fifo_applied,
+        from_ns: start,
+        to_ns: monotonic_ns(),
+        wakeups,
+        latency_p50_us: us(hist.value_at_quantile(0.5)),
+        latency_p99_us: us(hist.value_at_quantile(0.99)),
+        worst_latency_us: us(hist.max()),
+        stalls,
+        stalls_not_kept: not_kept,
+    }
+}
+
+/// SCHED_FIFO for the calling thread only (Linux applies `sched_setscheduler(0, ..)` to the
+/// calling thread).
+fn set_fifo(priority: u8) -> bool {
+    let param = libc::sched_param { sched_priority: priority as i32 };
+    // SAFETY: a valid, initialised sched_param.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
+}
+
+/// The probe on a thread of its own.
+pub struct Probe {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<Report>,
+}
+
+impl Probe {
+    pub fn start(config: Config) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name("stall-probe".into())
+            .spawn(move || run(config, &flag))
+            .expect("spawning the stall probe");
+        Self { stop, handle }
+    }
+
+    pub fn finish(self) -> Report {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.join().expect("the stall probe panicked")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stall(from_ns: u64, to_ns: u64) -> Stall {
+        Stall { from_ns, to_ns, late_ns: to_ns - from_ns }
+    }
+
+    #[test]
+    fn overlap_counts_only_the_part_inside_the_window() {
+        let stalls = [stall(10, 20), stall(30, 40), stall(100, 200)];
+        assert_eq!(overlap_ns(&stalls, 0, 5), 0);
+        assert_eq!(overlap_ns(&stalls, 15, 35), 5 + 5);
+        assert_eq!(overlap_ns(&stalls, 0, 1000), 10 + 10 + 100);
+        assert_eq!(overlap_ns(&stalls, 150, 160), 10);
+    }
+
+    #[test]
+    fn a_short_run_reports_its_wakeups() {
+        let probe = Probe::start(Config::default());
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        let r = probe.finish();
+        assert!(r.wakeups > 5, "{r:?}");
+        assert!(r.latency_p50_us <= r.worst_latency_us);
+        assert!(r.covers(r.from_ns + 1, r.to_ns - 1) && !r.covers(r.from_ns - 1, r.to_ns));
+    }
+}

@@ -1,0 +1,38 @@
+//! A stopped probe process is what a paused machine looks like to it: the stop must come out as
+//! one stall that covers it.
+
+use std::process::Command;
+use std::time::Duration;
+
+use stall_probe::Report;
+
+#[test]
+fn a_sigstopped_probe_reports_the_stop_as_one_stall() {
+    let dir = std::env::temp_dir().join(format!("stall-probe-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("stalls.json");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_stall-probe"))
+        .args(["--out", out.to_str().unwrap(), "--threshold-us", "20000"])
+        .spawn()
+        .unwrap();
+    let pid = child.id() as i32;
+    std::thread::sleep(Duration::from_millis(200));
+    let stopped_ns = ipc_types::clock::monotonic_ns();
+    // SAFETY: plain kill(2) on our own child.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(60));
+    let continued_ns = ipc_types::clock::monotonic_ns();
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    std::thread::sleep(Duration::from_millis(100));
+    unsafe { libc::kill(pid, libc::SIGTERM) };
+    assert!(child.wait().unwrap().success());
+    let report = Report::read(&out).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+
+    let covering: Vec<_> =
+        report.stalls.iter().filter(|s| s.from_ns <= stopped_ns && s.to_ns >= continued_ns).collect();
+    assert_eq!(covering.len(), 1, "the stop is not one stall: {:?}", report.stalls);
+    assert!(covering[0].late_ns >= 50_000_000, "{:?}", covering[0]);
+    assert!(report.overlap_ns(stopped_ns, continued_ns) == continued_ns - stopped_ns);
+    assert!(report.worst_latency_us >= 50_000.0);
+}
