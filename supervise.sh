@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# Runs the system: plant-sim, daemon and mocap-bridge on one scenario, each started only once the
-# previous one is ready (its services exist), watched, restarted per the scenario's policy, and
-# stopped in reverse order on Ctrl-C, SIGTERM or the end of --duration. Writes RUN_DIR/summary.json.
+# Runs the system: a stall probe, then plant-sim, daemon and mocap-bridge on one scenario, each
+# started only once the previous one is ready (its own publisher is up), watched, restarted per
+# the scenario's policy, and stopped in reverse order on Ctrl-C, SIGTERM, the end of --duration,
+# or any failure of this script. Writes RUN_DIR/summary.json.
 #
 #   ./supervise.sh [--scenario FILE] [--duration SECONDS] [--run-dir DIR]
 #
 # Each process logs to RUN_DIR/<name>.log (RUST_LOG filters). ROBOT_IPC_NAMESPACE selects the
-# iceoryx2 namespace (default "robot"), so two systems on one host do not see each other.
+# iceoryx2 namespace (default "robot"), so two systems on one host do not see each other; one
+# supervisor at a time per namespace. RUN_DIR must be new or empty (default: a new runs/<time>-XXXX).
 set -euo pipefail
 
 cd "$(dirname "$0")"
@@ -18,7 +20,7 @@ while [ $# -gt 0 ]; do
     --scenario) scenario="$2"; shift 2 ;;
     --duration) duration="$2"; shift 2 ;;
     --run-dir) run_dir="$2"; shift 2 ;;
-    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
     *) echo "supervise.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -28,7 +30,10 @@ fi
 
 log() { echo "[supervise $(date +%H:%M:%S)] $*"; }
 
-cargo build --release --workspace --bins --quiet
+# Only what the run needs (not the benchmarks' dependencies), with cargo's progress shown: the
+# first build takes a few minutes.
+log "building (the first build takes a few minutes)"
+cargo build --release -p plant-sim -p daemon -p mocap-bridge -p tools -p stall-probe
 bin=target/release
 tool=$bin/robot-tool
 
@@ -38,9 +43,25 @@ policy() { awk -v k="$1" '$1 == k { print $2 }' <<<"$policies"; }
 max_restarts=$(policy max_restarts)
 ready_timeout=$(policy ready_timeout_s)
 
-run_dir=${run_dir:-runs/$(date +%Y%m%d-%H%M%S)}
-mkdir -p "$run_dir"
 export ROBOT_IPC_NAMESPACE=${ROBOT_IPC_NAMESPACE:-robot}
+# One supervisor per namespace: a second one would fight the first over its processes.
+lock="${TMPDIR:-/tmp}/robot-supervise-$ROBOT_IPC_NAMESPACE.lock"
+exec 9>"$lock"
+if ! flock -n 9; then
+  echo "supervise.sh: another supervisor is running in namespace '$ROBOT_IPC_NAMESPACE' ($lock)" >&2
+  exit 2
+fi
+
+if [ -n "$run_dir" ]; then
+  if [ -e "$run_dir" ] && [ -n "$(ls -A "$run_dir")" ]; then
+    echo "supervise.sh: run directory $run_dir is not empty (its reports would mix with this run's)" >&2
+    exit 2
+  fi
+  mkdir -p "$run_dir"
+else
+  mkdir -p runs
+  run_dir=$(mktemp -d "runs/$(date +%Y%m%d-%H%M%S)-XXXX")
+fi
 log "scenario $scenario, run directory $run_dir, namespace $ROBOT_IPC_NAMESPACE"
 
 # Whatever a previously killed run left behind goes through iceoryx2's dead-node API.
@@ -48,16 +69,24 @@ log "scenario $scenario, run directory $run_dir, namespace $ROBOT_IPC_NAMESPACE"
 
 names=(plant-sim daemon mocap-bridge)
 declare -A pid status restarts ready_topic command
-ready_topic=([plant-sim]=robot/plant/truth [daemon]=robot/daemon/command [mocap-bridge]=robot/mocap/pose)
+ready_topic=([plant-sim]=truth [daemon]=command [mocap-bridge]=pose)
 command=(
   [plant-sim]="$bin/plant-sim run --scenario $scenario --run-dir $run_dir"
   [daemon]="$bin/daemon --scenario $scenario --run-dir $run_dir"
   [mocap-bridge]="$bin/mocap-bridge --scenario $scenario --run-dir $run_dir"
 )
 for n in "${names[@]}"; do restarts[$n]=0; done
+probe_pid=""
 
-# Starts a process in its own session (Ctrl-C reaches only the supervisor, which then stops the
-# processes in order) and waits until its service exists.
+stopping=0
+on_signal() {
+  if [ "$stopping" = 1 ]; then log "already stopping"; fi
+  stopping=1
+}
+trap on_signal INT TERM
+
+# Starts a process in its own session (a terminal's Ctrl-C reaches only this script, which then
+# stops the processes in order) and waits until its own publisher is up.
 start() {
   local n=$1
   # shellcheck disable=SC2086
@@ -65,6 +94,7 @@ start() {
   pid[$n]=$!
   local waited=0
   until "$tool" wait-ready "${ready_topic[$n]}" --timeout 0.2 2>/dev/null; do
+    [ "$stopping" = 1 ] && return 1
     if ! kill -0 "${pid[$n]}" 2>/dev/null; then
       wait "${pid[$n]}" && status[$n]=0 || status[$n]=$?
       log "$n exited (status ${status[$n]}) before it was ready; see $run_dir/$n.log"
@@ -80,48 +110,67 @@ start() {
   log "$n ready (pid ${pid[$n]})"
 }
 
-# Stops one process: SIGTERM, then SIGKILL after 5 s.
-stop() {
-  local n=$1 p=${pid[$n]:-}
+# Stops one process: SIGTERM, then SIGKILL after 5 s. Prints nothing if it was never started.
+stop_pid() {
+  local p=$1
   [ -n "$p" ] || return 0
   if kill -0 "$p" 2>/dev/null; then
     kill -TERM "$p" 2>/dev/null || true
     for _ in $(seq 50); do kill -0 "$p" 2>/dev/null || break; sleep 0.1; done
     if kill -0 "$p" 2>/dev/null; then
-      log "$n did not stop within 5 s: SIGKILL"
+      log "pid $p did not stop within 5 s: SIGKILL"
       kill -KILL "$p" 2>/dev/null || true
     fi
   fi
+}
+
+stop() {
+  local n=$1 p=${pid[$n]:-}
+  [ -n "$p" ] || return 0
+  stop_pid "$p"
   if [ -z "${status[$n]:-}" ]; then
     wait "$p" && status[$n]=0 || status[$n]=$?
   fi
   pid[$n]=""
 }
 
+# Every way out of this script comes here (EXIT trap): the processes are stopped in reverse
+# order, the daemon sending STOP on its way out, and the run is summarised. Further Ctrl-Cs are
+# ignored, by this script and by what it runs from here on, so a second one cannot orphan them.
+finished=0
 finish() {
-  trap - INT TERM
+  local rc=$?
+  [ "$finished" = 1 ] && return
+  finished=1
+  trap '' INT TERM
+  set +e
   for n in mocap-bridge daemon plant-sim; do stop "$n"; done
+  stop_pid "$probe_pid"
+  [ -n "$probe_pid" ] && wait "$probe_pid" 2>/dev/null
   "$tool" cleanup >>"$run_dir/supervisor.log" 2>&1 || log "cleanup of dead nodes failed"
   "$tool" leftovers >>"$run_dir/supervisor.log" 2>&1 || log "iceoryx2 resources remain (see $run_dir/supervisor.log)"
   local exits=()
   for n in "${names[@]}"; do exits+=("$n=${status[$n]:-255}:${restarts[$n]}"); done
-  "$tool" summary --run-dir "$run_dir" --exit "${exits[@]}"
-  local rc=0
+  "$tool" summary --run-dir "$run_dir" --scenario "$scenario" --exit "${exits[@]}" || rc=1
   for n in "${names[@]}"; do [ "${status[$n]:-255}" = 0 ] || rc=1; done
+  rm -f "$lock"
   exit "$rc"
 }
+trap finish EXIT
 
-stopping=0
-trap 'stopping=1' INT TERM
+# The machine's own stalls, measured beside the run (stalls.json): a deadline miss counts as
+# explained only where the probe saw the machine stand still.
+setsid "$bin/stall-probe" --out "$run_dir/stalls.json" >>"$run_dir/stall-probe.log" 2>&1 &
+probe_pid=$!
 
 for n in "${names[@]}"; do
-  if ! start "$n"; then finish; fi
+  start "$n" || exit 1
 done
 log "all processes ready${duration:+, running for $duration s}"
 
 started=$(date +%s.%N)
 while [ "$stopping" = 0 ]; do
-  sleep 0.1
+  sleep 0.1 || true
   if [ -n "$duration" ] && awk -v s="$started" -v d="$duration" -v now="$(date +%s.%N)" 'BEGIN { exit !(now - s >= d) }'; then
     log "duration reached"
     break
@@ -141,9 +190,10 @@ while [ "$stopping" = 0 ]; do
       status[$n]=$code
       log "$n is not restarted (policy $(policy "$n")); stopping the run"
       # Give the plant's watchdog time to bring the robot to rest before the run ends.
-      sleep 1
+      sleep 1 || true
       stopping=1
     fi
   done
 done
-finish
+[ "$stopping" = 1 ] && log "stopping on a signal or a process exit"
+exit 0

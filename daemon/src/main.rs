@@ -6,6 +6,7 @@ use std::time::Duration;
 use clap::Parser;
 use daemon::controller::ControllerKind;
 use daemon::runtime::{self, Options};
+use ipc_types::messages::StopReason;
 use scenario::Scenario;
 
 #[derive(Parser)]
@@ -21,6 +22,9 @@ struct Cli {
     inject_compute_delay_us: Option<u64>,
     #[arg(long, default_value_t = 1)]
     inject_every: u64,
+    /// Fault injection: panic in the real-time loop after this many control steps.
+    #[arg(long)]
+    inject_panic_after_steps: Option<u64>,
     /// Overrides `daemon.wait_strategy` of the scenario: block or spin-then-block.
     #[arg(long)]
     wait_strategy: Option<scenario::WaitStrategy>,
@@ -42,6 +46,7 @@ fn main() -> anyhow::Result<()> {
         run_dir: cli.run_dir.clone(),
         inject_compute_delay: cli.inject_compute_delay_us.map(Duration::from_micros),
         inject_every: cli.inject_every,
+        inject_panic_after: cli.inject_panic_after_steps,
     };
     if opts.inject_compute_delay.is_some() {
         tracing::warn!(?opts.inject_compute_delay, every = opts.inject_every, "FAULT INJECTION: compute delay");
@@ -50,7 +55,11 @@ fn main() -> anyhow::Result<()> {
     let summary = runtime::run(&scenario, kind, &opts, &process.shutdown)?;
     tracing::info!(?summary, "daemon stopped");
     if let Some(dir) = &cli.run_dir {
-        std::fs::write(dir.join("daemon.json"), serde_json::to_string_pretty(&summary)?)?;
+        let mut report = serde_json::to_value(summary)?;
+        // The reason of the last STOP: a stream that stayed untrusted shows here.
+        report["final_stop_reason"] =
+            StopReason::from_u8(summary.stop_reason).map_or("?", StopReason::name).into();
+        std::fs::write(dir.join("daemon.json"), serde_json::to_string_pretty(&report)?)?;
     }
     Ok(())
 }

@@ -12,8 +12,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
+use crossbeam_channel::TrySendError;
 use ipc_types::clock::{monotonic_ns, spin_then_block};
-use ipc_types::messages::{ActuatorFeedback, MocapPose, TorqueCommand};
+use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, MocapPose, StopReason, TorqueCommand};
 use ipc_types::services::{Ipc, Receiver, Sender};
 use scenario::{Scenario, WaitStrategy};
 
@@ -29,6 +30,9 @@ pub struct Options {
     /// `inject_every`-th control step is delayed by this much.
     pub inject_compute_delay: Option<Duration>,
     pub inject_every: u64,
+    /// Fault injection, only with the explicit `--inject-panic-after-steps` flag: the loop
+    /// panics after this many control steps (the exit path must still brake the robot).
+    pub inject_panic_after: Option<u64>,
 }
 
 /// Runs until `shutdown` is set; returns the final counters.
@@ -52,6 +56,8 @@ pub fn run_observed(
 ) -> anyhow::Result<Snapshot> {
     let ipc = Ipc::new("daemon")?;
     let commands = ipc.sender::<TorqueCommand>().context("is another daemon running?")?;
+    // From here on, every way out of this function brakes the robot first.
+    let _stop_on_exit = StopOnExit(&commands);
     let poses = ipc.receiver::<MocapPose>()?;
     let feedback = ipc.receiver::<ActuatorFeedback>()?;
 
@@ -62,10 +68,34 @@ pub fn run_observed(
 
     let mut core = SafetyLoop::new(scenario, kind);
     let ports = Ports { commands: &commands, poses: &poses, feedback: &feedback };
-    let result = run_loop(&mut core, &ports, scenario, opts, shutdown, &tx, after_cycle);
-    drop(tx);
-    telemetry.join().map_err(|_| anyhow::anyhow!("the telemetry thread panicked"))??;
-    result
+    let mut sink = Sink { tx, dropped: 0, disconnected: false };
+    let result = run_loop(&mut core, &ports, scenario, opts, shutdown, &mut sink, after_cycle);
+    drop(sink);
+    let telemetry = telemetry.join().map_err(|_| anyhow::anyhow!("the telemetry thread panicked"))?;
+    let snapshot = result?;
+    telemetry?;
+    Ok(snapshot)
+}
+
+/// Sends a best-effort STOP when dropped: an error returned by `?` or a panic unwinding out of
+/// the loop still tells the plant to brake (the clean exit has sent its own STOP before; one
+/// more is harmless). The plant never refuses a STOP for its age or order.
+struct StopOnExit<'a>(&'a Sender<TorqueCommand>);
+
+impl Drop for StopOnExit<'_> {
+    fn drop(&mut self) {
+        let stop = TorqueCommand {
+            layout_version: TorqueCommand::LAYOUT_VERSION,
+            mode: CommandMode::Stop as u8,
+            stop_reason: StopReason::Shutdown as u8,
+            region: crate::safety::NO_REGION,
+            publish_time_ns: monotonic_ns(),
+            h: f64::NAN,
+            v_lyap: f64::NAN,
+            ..Default::default()
+        };
+        let _ = self.0.send(&stop);
+    }
 }
 
 struct Ports<'a> {
@@ -74,13 +104,31 @@ struct Ports<'a> {
     feedback: &'a Receiver<ActuatorFeedback>,
 }
 
+/// The loop's end of the telemetry channel: never blocks; what does not fit is counted, and a
+/// telemetry thread that is gone is noticed (the loop then stops: nobody would see what it does).
+struct Sink {
+    tx: crossbeam_channel::Sender<Telemetry>,
+    dropped: u64,
+    disconnected: bool,
+}
+
+impl Sink {
+    fn send(&mut self, e: Telemetry) {
+        match self.tx.try_send(e) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) => self.dropped += 1,
+            Err(TrySendError::Disconnected(_)) => self.disconnected = true,
+        }
+    }
+}
+
 fn run_loop(
     core: &mut SafetyLoop,
     ports: &Ports,
     scenario: &Scenario,
     opts: &Options,
     shutdown: &AtomicBool,
-    tx: &crossbeam_channel::Sender<Telemetry>,
+    sink: &mut Sink,
     after_cycle: &mut dyn FnMut(u64),
 ) -> anyhow::Result<Snapshot> {
     let d = &scenario.daemon;
@@ -88,27 +136,23 @@ fn run_loop(
     let spin_window_ns = (d.spin_window_us * 1e3) as u64;
     let status_period_ns = (1e9 / d.status_rate_hz) as u64;
 
-    let dropped = Cell::new(0u64);
-    let mut sink = |e: Telemetry| {
-        if tx.try_send(e).is_err() {
-            dropped.set(dropped.get() + 1);
-        }
-    };
     let published = Cell::new(0u64);
     let mut steps = 0u64;
     let mut next_status_ns = monotonic_ns();
     let mut last_pose_ns = 0u64;
 
-    let publish =
-        |core: &mut SafetyLoop, cmd: TorqueCommand, sink: &mut dyn FnMut(Telemetry)| -> anyhow::Result<()> {
-            let cmd = core.seal(cmd, monotonic_ns());
-            ports.commands.send(&cmd)?;
-            published.set(published.get() + 1);
-            sink(Telemetry::Command(cmd));
-            Ok(())
-        };
+    let publish = |core: &mut SafetyLoop, cmd: TorqueCommand, sink: &mut Sink| -> anyhow::Result<()> {
+        let cmd = core.seal(cmd, monotonic_ns(), &mut |e| sink.send(e));
+        ports.commands.send(&cmd)?;
+        published.set(published.get() + 1);
+        sink.send(Telemetry::Command(cmd));
+        Ok(())
+    };
 
     while !shutdown.load(Ordering::Relaxed) {
+        if sink.disconnected {
+            anyhow::bail!("the telemetry thread is gone: stopping");
+        }
         let wake_ns = core.next_wakeup_ns().min(next_status_ns);
         // Spin-then-block: busy-poll the subscriber in a window around the next pose's expected
         // arrival, so it is picked up without a scheduler wake-up; block otherwise.
@@ -125,40 +169,49 @@ fn run_loop(
         } else {
             ports.poses.wait_until(wake_ns)?;
         }
+        // Deadlines first, against the state before this wake-up: a daemon woken late (held
+        // up, or the machine paused) has missed the deadline itself, whatever waits in its queue.
+        if let Some(cmd) = core.timers(monotonic_ns(), &mut |e| sink.send(e)) {
+            publish(core, cmd, sink)?;
+        }
 
         // Poses first: their receive time is taken before anything else delays it.
         while let Some(pose) = ports.poses.receive()? {
             let received = monotonic_ns();
             last_pose_ns = received;
-            core.pose(&pose, received, &mut sink);
+            core.pose(&pose, received, &mut |e| sink.send(e));
         }
         while let Some(fb) = ports.feedback.receive()? {
-            core.feedback(fb);
+            core.feedback(fb, monotonic_ns(), &mut |e| sink.send(e));
         }
-        if let Some(cmd) = core.control(&mut sink) {
+        if let Some(cmd) = core.control(&mut |e| sink.send(e)) {
             steps += 1;
+            if opts.inject_panic_after == Some(steps) {
+                panic!("FAULT INJECTION: panic after {steps} control steps");
+            }
             if let Some(delay) = opts.inject_compute_delay.filter(|_| steps % opts.inject_every.max(1) == 0) {
                 let until = monotonic_ns() + delay.as_nanos() as u64;
                 while monotonic_ns() < until {
                     std::hint::spin_loop();
                 }
             }
-            publish(core, cmd, &mut sink)?;
+            publish(core, cmd, sink)?;
         }
-        if let Some(cmd) = core.timers(monotonic_ns(), &mut sink) {
-            publish(core, cmd, &mut sink)?;
+        if let Some(cmd) = core.timers(monotonic_ns(), &mut |e| sink.send(e)) {
+            publish(core, cmd, sink)?;
         }
         let now = monotonic_ns();
         if now >= next_status_ns {
             next_status_ns = now + status_period_ns;
-            sink(Telemetry::Snapshot(snapshot(core, published.get(), dropped.get(), now)));
+            let s = snapshot(core, published.get(), sink.dropped, now);
+            sink.send(Telemetry::Snapshot(s));
         }
         after_cycle(published.get());
     }
-    let cmd = core.shutdown(monotonic_ns(), &mut sink);
-    publish(core, cmd, &mut sink)?;
-    let last = snapshot(core, published.get(), dropped.get(), monotonic_ns());
-    sink(Telemetry::Snapshot(last));
+    let cmd = core.shutdown(monotonic_ns(), &mut |e| sink.send(e));
+    publish(core, cmd, sink)?;
+    let last = snapshot(core, published.get(), sink.dropped, monotonic_ns());
+    sink.send(Telemetry::Snapshot(last));
     Ok(last)
 }
 

@@ -24,6 +24,8 @@ pub struct Params {
     pub pose_deadline_ns: u64,
     pub stop_repeat_ns: u64,
     pub feedback_max_age_ns: u64,
+    pub pose_max_age_ns: u64,
+    pub future_tolerance_ns: u64,
     pub compute_budget_ns: u64,
     pub max_consecutive_rejections: u32,
     pub resume_after_valid_poses: u32,
@@ -35,6 +37,8 @@ impl Params {
             pose_deadline_ns: ms_to_ns(d.pose_deadline_ms),
             stop_repeat_ns: ms_to_ns(d.stop_repeat_ms),
             feedback_max_age_ns: ms_to_ns(d.feedback_max_age_ms),
+            pose_max_age_ns: ms_to_ns(d.pose_max_age_ms),
+            future_tolerance_ns: ms_to_ns(d.future_tolerance_ms),
             compute_budget_ns: (d.compute_budget_us * 1e3).round() as u64,
             max_consecutive_rejections: d.max_consecutive_rejections,
             resume_after_valid_poses: d.resume_after_valid_poses,
@@ -54,6 +58,12 @@ pub struct Counters {
     pub overruns: u64,
     pub stop_events: u64,
     pub feedback_stale: u64,
+    /// Wheel feedback refused: wrong layout, non-finite, out of range, from the future or not
+    /// newer than the last.
+    pub feedback_rejected: u64,
+    /// Commands with a torque beyond the actuator's limit (the motors will saturate, and the
+    /// barrier condition the controller computed no longer holds as computed).
+    pub saturated_commands: u64,
 }
 
 /// What the loop tells its telemetry thread. `Copy`, so handing it over never allocates.
@@ -65,11 +75,23 @@ pub enum Telemetry {
         reason: RejectReason,
         at_ns: u64,
     },
+    FeedbackRejected {
+        seq: u64,
+        why: &'static str,
+        at_ns: u64,
+    },
     Transition {
         from: CommandMode,
         to: CommandMode,
         reason: StopReason,
         at_ns: u64,
+    },
+    /// No pose was accepted between `since_ns` (the capture of the last accepted pose, or the
+    /// previous missed deadline) and `detected_ns`: `periods` pose deadlines passed.
+    DeadlineMiss {
+        since_ns: u64,
+        detected_ns: u64,
+        periods: u64,
     },
     /// The loop's counters, sent at the status rate.
     Snapshot(Snapshot),
@@ -93,13 +115,18 @@ pub struct Snapshot {
 pub struct SafetyLoop {
     p: Params,
     robot: scenario::Robot,
+    torque_limit_nm: f64,
+    /// Fastest wheel speed the robot's limits allow [rad/s]: faster feedback is a sensor fault.
+    max_wheel_speed: f64,
     controller: Controller,
     validator: PoseValidator,
     mode: CommandMode,
     reason: StopReason,
     /// Poses are expected: from the first accepted pose until the source ends its stream.
     streaming: bool,
-    /// The next instant at which a missing pose counts as a missed deadline.
+    /// The next instant at which a missing pose counts as a missed deadline: the pose deadline
+    /// after the capture of the last accepted pose (capture, not receive: a pose that waited in
+    /// a queue, or a daemon that was itself held up, must not push it forward).
     deadline_ns: u64,
     /// The newest accepted pose not yet controlled on, and when it was received.
     fresh: Option<(MocapPose, u64)>,
@@ -118,8 +145,12 @@ impl SafetyLoop {
         Self {
             p: Params::new(&scenario.daemon),
             robot: scenario.robot,
+            torque_limit_nm: scenario.actuator.torque_limit_nm,
+            max_wheel_speed: (scenario.daemon.max_speed_mps
+                + scenario.daemon.max_yaw_rate_radps * scenario.robot.axle_length_m)
+                / scenario.robot.wheel_radius_m,
             controller: Controller::new(kind, scenario),
-            validator: PoseValidator::new(Limits::new(&scenario.daemon)),
+            validator: PoseValidator::new(Limits::new(&scenario.daemon, scenario.timing.control_rate_hz)),
             mode: CommandMode::Stop,
             reason: StopReason::WaitingForPoses,
             streaming: false,
@@ -147,10 +178,31 @@ impl SafetyLoop {
         &self.counters
     }
 
-    /// The latest wheel feedback.
-    pub fn feedback(&mut self, fb: ActuatorFeedback) {
-        if fb.layout_version == ActuatorFeedback::LAYOUT_VERSION {
-            self.feedback = Some(fb);
+    /// Wheel feedback, taken at `now_ns`: checked like a pose, and kept only if it passes (a
+    /// refused sample is counted and logged, and the feedback goes stale if no good one follows).
+    pub fn feedback(&mut self, fb: ActuatorFeedback, now_ns: u64, sink: &mut impl FnMut(Telemetry)) {
+        let finite = [fb.wheel_speed_l, fb.wheel_speed_r, fb.v, fb.omega, fb.applied_tau_l, fb.applied_tau_r]
+            .iter()
+            .all(|x| x.is_finite());
+        let why = if fb.layout_version != ActuatorFeedback::LAYOUT_VERSION {
+            Some("layout")
+        } else if !finite {
+            Some("non-finite")
+        } else if fb.wheel_speed_l.abs().max(fb.wheel_speed_r.abs()) > self.max_wheel_speed {
+            Some("wheel speed out of range")
+        } else if fb.time_ns > now_ns + self.p.future_tolerance_ns {
+            Some("from the future")
+        } else if self.feedback.is_some_and(|last| fb.time_ns < last.time_ns) {
+            Some("older than the last")
+        } else {
+            None
+        };
+        match why {
+            None => self.feedback = Some(fb),
+            Some(why) => {
+                self.counters.feedback_rejected += 1;
+                sink(Telemetry::FeedbackRejected { seq: fb.seq, why, at_ns: now_ns });
+            }
         }
     }
 
@@ -168,7 +220,10 @@ impl SafetyLoop {
                 self.consecutive_rejections += 1;
                 self.valid_run = 0;
                 sink(Telemetry::Rejected { frame: pose.frame, reason, at_ns: received_ns });
-                if self.consecutive_rejections >= self.p.max_consecutive_rejections {
+                if reason == RejectReason::UntrustedStream {
+                    // Not a passing fault: it stays until the source restarts, so say so.
+                    self.enter_stop(StopReason::StreamUntrusted, received_ns, sink);
+                } else if self.consecutive_rejections >= self.p.max_consecutive_rejections {
                     self.enter_stop(StopReason::TooManyRejections, received_ns, sink);
                 }
             }
@@ -176,7 +231,7 @@ impl SafetyLoop {
                 self.counters.poses_accepted += 1;
                 self.consecutive_rejections = 0;
                 self.streaming = true;
-                self.deadline_ns = received_ns + self.p.pose_deadline_ns;
+                self.deadline_ns = pose.capture_time_ns + self.p.pose_deadline_ns;
                 if self.fresh.replace((*pose, received_ns)).is_some() {
                     self.counters.poses_superseded += 1;
                 }
@@ -200,6 +255,7 @@ impl SafetyLoop {
                 return Some(self.stop_command(self.reason, Some((&pose, received))));
             }
             if self.valid_run < self.p.resume_after_valid_poses {
+                self.transition(CommandMode::Stop, StopReason::Recovering, received, sink);
                 return Some(self.stop_command(StopReason::Recovering, Some((&pose, received))));
             }
             // Fresh start for the controller: the robot may have moved while stopped, so the
@@ -218,6 +274,9 @@ impl SafetyLoop {
             self.enter_stop(StopReason::QpInfeasible, received, sink);
             return Some(self.stop_command(self.reason, Some((&pose, received))));
         }
+        if out.torques.left.abs().max(out.torques.right.abs()) > self.torque_limit_nm {
+            self.counters.saturated_commands += 1;
+        }
         let mode = if out.diag.region == ActiveRegion::Hold { CommandMode::Hold } else { CommandMode::Track };
         self.transition(mode, StopReason::None, received, sink);
         self.seq += 1;
@@ -231,6 +290,7 @@ impl SafetyLoop {
             pose_capture_time_ns: pose.capture_time_ns,
             pose_publish_time_ns: pose.publish_time_ns,
             pose_receive_time_ns: received,
+            valid_until_ns: pose.capture_time_ns + self.p.pose_max_age_ns,
             tau_l: out.torques.left,
             tau_r: out.torques.right,
             h: out.diag.h,
@@ -240,18 +300,26 @@ impl SafetyLoop {
     }
 
     /// Stamps a command just before it is published: its publish time, and the compute time
-    /// since its pose was received. A step over budget is replaced by STOP and counted (the late
-    /// command is not sent: acting on it would act on an old pose).
-    pub fn seal(&mut self, mut cmd: TorqueCommand, now_ns: u64) -> TorqueCommand {
+    /// since its pose was received. A step over budget is a fault like any other: the command
+    /// is replaced by STOP (acting on it would act on an old pose), counted, and leaving that
+    /// STOP needs the run of valid poses.
+    pub fn seal(
+        &mut self,
+        mut cmd: TorqueCommand,
+        now_ns: u64,
+        sink: &mut impl FnMut(Telemetry),
+    ) -> TorqueCommand {
         if cmd.pose_receive_time_ns != 0 {
             cmd.compute_ns = now_ns.saturating_sub(cmd.pose_receive_time_ns);
             if cmd.compute_ns > self.p.compute_budget_ns && cmd.mode != CommandMode::Stop as u8 {
                 self.counters.overruns += 1;
-                cmd.mode = CommandMode::Stop as u8;
-                cmd.stop_reason = StopReason::ComputeOverrun as u8;
-                cmd.tau_l = 0.0;
-                cmd.tau_r = 0.0;
+                self.enter_stop(StopReason::ComputeOverrun, now_ns, sink);
+                cmd = TorqueCommand { compute_ns: cmd.compute_ns, ..self.stop_command_for(&cmd) };
             }
+        }
+        if cmd.mode == CommandMode::Stop as u8 {
+            // This STOP is the one a fault asked for: no second one in the same wake-up.
+            self.stop_now = false;
         }
         cmd.publish_time_ns = now_ns;
         self.last_publish_ns = now_ns;
@@ -265,6 +333,8 @@ impl SafetyLoop {
             // Count every deadline period that passed without a valid pose.
             let periods = (now_ns - self.deadline_ns) / self.p.pose_deadline_ns + 1;
             self.counters.deadline_misses += periods;
+            let since_ns = self.deadline_ns - self.p.pose_deadline_ns;
+            sink(Telemetry::DeadlineMiss { since_ns, detected_ns: now_ns, periods });
             self.deadline_ns += periods * self.p.pose_deadline_ns;
             self.valid_run = 0;
             self.enter_stop(StopReason::PoseTimeout, now_ns, sink);
@@ -310,6 +380,17 @@ impl SafetyLoop {
         self.stop_command(StopReason::Shutdown, None)
     }
 
+    /// The STOP that replaces `cmd`, for the same pose.
+    fn stop_command_for(&mut self, cmd: &TorqueCommand) -> TorqueCommand {
+        TorqueCommand {
+            pose_frame: cmd.pose_frame,
+            pose_capture_time_ns: cmd.pose_capture_time_ns,
+            pose_publish_time_ns: cmd.pose_publish_time_ns,
+            pose_receive_time_ns: cmd.pose_receive_time_ns,
+            ..self.stop_command(self.reason, None)
+        }
+    }
+
     fn stop_command(&mut self, reason: StopReason, pose: Option<(&MocapPose, u64)>) -> TorqueCommand {
         self.seq += 1;
         let (frame, capture, published, received) =
@@ -330,13 +411,19 @@ impl SafetyLoop {
         }
     }
 
+    /// STOP for `reason`. While already stopped for a fault, that fault stays the reason (a
+    /// second symptom of the same outage does not flap the reason once per frame); a fault
+    /// during recovery, the end of the stream and shutdown do replace it.
     fn enter_stop(&mut self, reason: StopReason, at_ns: u64, sink: &mut impl FnMut(Telemetry)) {
         self.valid_run = 0;
         self.stop_now = true;
         if self.mode != CommandMode::Stop {
             self.counters.stop_events += 1;
         }
-        if self.mode != CommandMode::Stop || self.reason != reason {
+        let replaces = self.mode != CommandMode::Stop
+            || matches!(self.reason, StopReason::Recovering | StopReason::WaitingForPoses)
+            || matches!(reason, StopReason::SourceEnded | StopReason::Shutdown | StopReason::StreamUntrusted);
+        if replaces {
             self.transition(CommandMode::Stop, reason, at_ns, sink);
         }
     }
@@ -393,39 +480,70 @@ mod tests {
         /// One frame: fresh feedback, a pose (valid unless `bad`), control, timers.
         fn tick(&mut self, bad: bool) -> Vec<TorqueCommand> {
             self.now += FRAME;
-            self.core.feedback(ActuatorFeedback {
-                layout_version: ActuatorFeedback::LAYOUT_VERSION,
-                time_ns: self.now,
-                ..Default::default()
-            });
+            self.fresh_feedback();
             self.pose_only(bad)
         }
 
         /// A frame's pose without new feedback.
         fn pose_only(&mut self, bad: bool) -> Vec<TorqueCommand> {
+            let pose = self.next_pose(self.now, bad);
+            self.wake_up(&[pose])
+        }
+
+        /// The stream's next frame, captured at `capture_ns`.
+        fn next_pose(&mut self, capture_ns: u64, bad: bool) -> MocapPose {
             self.frame += 1;
-            let pose = MocapPose {
+            MocapPose {
                 layout_version: MocapPose::LAYOUT_VERSION,
                 stream_id: 1,
                 frame: self.frame,
-                capture_time_ns: self.now,
+                capture_time_ns: capture_ns,
                 x: if bad { f64::NAN } else { -1.0 },
                 y: 1.0,
                 quality: quality::VALID,
                 ..Default::default()
+            }
+        }
+
+        fn fresh_feedback(&mut self) {
+            let fb = ActuatorFeedback {
+                layout_version: ActuatorFeedback::LAYOUT_VERSION,
+                time_ns: self.now,
+                ..Default::default()
             };
-            let mut sink = |e| self.events.push(e);
-            self.core.pose(&pose, self.now, &mut sink);
-            let mut out: Vec<TorqueCommand> = self.core.control(&mut sink).into_iter().collect();
-            out.extend(self.core.timers(self.now, &mut sink));
-            out.into_iter().map(|c| self.core.seal(c, self.now)).collect()
+            self.core.feedback(fb, self.now, &mut |e| self.events.push(e));
+        }
+
+        fn transitions(&self) -> usize {
+            self.events.iter().filter(|e| matches!(e, Telemetry::Transition { .. })).count()
+        }
+
+        /// One wake-up in the runtime's order: deadlines against the state before it, the poses,
+        /// the control step, the timers again; each command sealed as it is produced.
+        fn wake_up(&mut self, poses: &[MocapPose]) -> Vec<TorqueCommand> {
+            let (core, events, now) = (&mut self.core, &mut self.events, self.now);
+            let mut out = Vec::new();
+            let mut seal = |core: &mut SafetyLoop, c: Option<TorqueCommand>, events: &mut Vec<Telemetry>| {
+                if let Some(c) = c {
+                    out.push(core.seal(c, now, &mut |e| events.push(e)));
+                }
+            };
+            let c = core.timers(now, &mut |e| events.push(e));
+            seal(core, c, events);
+            for p in poses {
+                core.pose(p, now, &mut |e| events.push(e));
+            }
+            let c = core.control(&mut |e| events.push(e));
+            seal(core, c, events);
+            let c = core.timers(now, &mut |e| events.push(e));
+            seal(core, c, events);
+            out
         }
 
         /// Time passes with nothing arriving.
         fn silence(&mut self, ns: u64) -> Vec<TorqueCommand> {
             self.now += ns;
-            let mut sink = |e| self.events.push(e);
-            self.core.timers(self.now, &mut sink).into_iter().collect()
+            self.wake_up(&[])
         }
 
         fn acting(&mut self) -> bool {
@@ -506,11 +624,7 @@ mod tests {
         r.now += FRAME;
         r.frame += 1;
         let mut sink = |_| {};
-        r.core.feedback(ActuatorFeedback {
-            layout_version: ActuatorFeedback::LAYOUT_VERSION,
-            time_ns: r.now,
-            ..Default::default()
-        });
+        r.fresh_feedback();
         let pose = MocapPose {
             layout_version: MocapPose::LAYOUT_VERSION,
             stream_id: 1,
@@ -525,10 +639,118 @@ mod tests {
         let cmd = r.core.control(&mut sink).unwrap();
         assert_eq!(cmd.mode, CommandMode::Track as u8);
         let budget = (scenario().daemon.compute_budget_us * 1e3) as u64;
-        let sealed = r.core.seal(cmd, r.now + budget + 1);
+        let sealed = r.core.seal(cmd, r.now + budget + 1, &mut sink);
         assert_eq!(sealed.mode, CommandMode::Stop as u8);
         assert_eq!(sealed.stop_reason, StopReason::ComputeOverrun as u8);
         assert_eq!(r.core.counters().overruns, 1);
+        // A fault like any other: the mode is STOP, it counts as a stop, and leaving it needs
+        // the run of valid poses.
+        assert_eq!(r.core.mode(), CommandMode::Stop);
+        assert_eq!(r.core.counters().stop_events, 1);
+        for i in 1..scenario().daemon.resume_after_valid_poses {
+            assert!(!r.acting(), "acted {i} poses after an overrun");
+        }
+        assert!(r.acting());
+    }
+
+    #[test]
+    fn bad_wheel_feedback_is_refused_counted_and_never_used() {
+        let mut r = resumed_rig();
+        let good = ActuatorFeedback {
+            layout_version: ActuatorFeedback::LAYOUT_VERSION,
+            time_ns: r.now,
+            ..Default::default()
+        };
+        let bad = [
+            ActuatorFeedback { wheel_speed_l: f64::NAN, ..good },
+            ActuatorFeedback { wheel_speed_r: 1e4, ..good },
+            ActuatorFeedback { time_ns: r.now + 50_000_000, ..good },
+            ActuatorFeedback { time_ns: r.now - 1, ..good },
+            ActuatorFeedback { layout_version: 99, ..good },
+        ];
+        let mut sink = |_| {};
+        for fb in bad {
+            r.core.feedback(fb, r.now, &mut sink);
+        }
+        assert_eq!(r.core.counters().feedback_rejected, bad.len() as u64);
+        // Only bad feedback from here on: it goes stale and the daemon stops.
+        let max_age = (scenario().daemon.feedback_max_age_ms * 1e6) as u64;
+        let end = r.now + max_age + 2 * FRAME;
+        while r.now < end {
+            r.now += FRAME;
+            r.core.feedback(
+                ActuatorFeedback { wheel_speed_l: f64::INFINITY, time_ns: r.now, ..good },
+                r.now,
+                &mut sink,
+            );
+            r.pose_only(false);
+        }
+        assert_eq!(r.core.mode(), CommandMode::Stop);
+        assert_eq!(r.core.stop_reason(), StopReason::FeedbackStale);
+    }
+
+    #[test]
+    fn a_pose_that_waited_in_a_queue_does_not_push_the_deadline_forward() {
+        let mut r = resumed_rig();
+        // Captured one frame after the last, received 8 ms after its capture.
+        r.now += FRAME;
+        let capture = r.now;
+        r.now += 8_000_000;
+        r.fresh_feedback();
+        let p = r.next_pose(capture, false);
+        r.wake_up(&[p]);
+        let deadline = capture + (scenario().daemon.pose_deadline_ms * 1e6) as u64;
+        assert!(r.core.next_wakeup_ns() <= deadline);
+        let stop = r.silence(deadline - r.now);
+        assert_eq!(stop.first().map(|c| c.stop_reason), Some(StopReason::PoseTimeout as u8));
+    }
+
+    #[test]
+    fn a_daemon_woken_past_its_deadline_stops_before_acting_on_its_queue() {
+        let mut r = resumed_rig();
+        // Held up for 100 ms (SIGSTOP, a paused machine); meanwhile poses queued up, the newest
+        // captured just now, and feedback is fresh.
+        r.now += 100_000_000;
+        r.fresh_feedback();
+        let queued: Vec<MocapPose> = (0..3).rev().map(|k| r.next_pose(r.now - k * FRAME, false)).collect();
+        let cmds = r.wake_up(&queued);
+        assert!(cmds.iter().all(|c| c.mode == CommandMode::Stop as u8), "acted at once: {cmds:?}");
+        assert_eq!(cmds[0].stop_reason, StopReason::PoseTimeout as u8);
+        assert!(r.core.counters().deadline_misses >= 9, "{:?}", r.core.counters());
+        assert!(
+            r.events.iter().any(|e| matches!(e, Telemetry::DeadlineMiss { periods, .. } if *periods >= 9))
+        );
+        for i in 2..scenario().daemon.resume_after_valid_poses {
+            assert!(!r.acting(), "acted {i} poses after the stall");
+        }
+        assert!(r.acting());
+    }
+
+    #[test]
+    fn a_stop_entered_in_the_control_step_is_published_once() {
+        let mut r = Rig::new();
+        assert_eq!(r.silence(0).len(), 1, "the first wake-up sends the initial STOP");
+        // A pose without any wheel feedback: the control step stops (feedback stale).
+        r.now += FRAME;
+        let cmds = r.pose_only(false);
+        assert_eq!(cmds.len(), 1, "{cmds:?}");
+        assert_eq!(cmds[0].stop_reason, StopReason::FeedbackStale as u8);
+    }
+
+    #[test]
+    fn one_outage_is_one_transition_and_recovering_is_the_reason_while_it_clears() {
+        let mut r = resumed_rig();
+        let before = r.transitions();
+        // 200 ms of rejected frames: the deadline and the run of rejections both fire, again
+        // and again; the reason stays that of the first.
+        for _ in 0..66 {
+            r.tick(true);
+        }
+        assert_eq!(r.transitions() - before, 1, "{:?}", &r.events[before..]);
+        assert_eq!(r.core.stop_reason(), StopReason::PoseTimeout);
+        r.tick(false);
+        assert_eq!(r.core.stop_reason(), StopReason::Recovering);
+        assert_eq!(r.core.mode(), CommandMode::Stop);
     }
 
     #[test]

@@ -19,6 +19,33 @@ use crate::safety::{Snapshot, Telemetry};
 pub const CSV_HEADER: &str = "publish_time_ns,seq,mode,stop_reason,region,pose_frame,pose_capture_time_ns,\
 pose_publish_time_ns,pose_receive_time_ns,compute_ns,tau_l,tau_r,h,V";
 
+/// `deadline_misses.csv`: every missed pose deadline, to be set against the machine's stalls.
+pub const MISSES_FILE: &str = "deadline_misses.csv";
+const MISSES_HEADER: &str = "since_ns,detected_ns,periods";
+
+/// One row of [`MISSES_FILE`]: no pose was accepted from `since_ns` to `detected_ns`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MissWindow {
+    pub since_ns: u64,
+    pub detected_ns: u64,
+    pub periods: u64,
+}
+
+/// The missed deadlines a daemon recorded in `run_dir` (none if it wrote no file).
+pub fn read_misses(run_dir: &std::path::Path) -> anyhow::Result<Vec<MissWindow>> {
+    let Ok(text) = std::fs::read_to_string(run_dir.join(MISSES_FILE)) else { return Ok(Vec::new()) };
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<u64> =
+            line.split(',').map(str::parse).collect::<Result<_, _>>().map_err(|e| {
+                anyhow::anyhow!("{}: line {}: {e}", run_dir.join(MISSES_FILE).display(), i + 1)
+            })?;
+        anyhow::ensure!(f.len() == 3, "{}: line {}: expected 3 fields", MISSES_FILE, i + 1);
+        out.push(MissWindow { since_ns: f[0], detected_ns: f[1], periods: f[2] });
+    }
+    Ok(out)
+}
+
 fn mode_name(m: u8) -> &'static str {
     CommandMode::from_u8(m).map_or("?", CommandMode::name)
 }
@@ -44,6 +71,14 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
         }
         None => None,
     };
+    let mut misses = match &run_dir {
+        Some(dir) => {
+            let mut w = BufWriter::new(File::create(dir.join(MISSES_FILE))?);
+            writeln!(w, "{MISSES_HEADER}")?;
+            Some(w)
+        }
+        None => None,
+    };
     let mut compute_ns: Vec<u64> = Vec::with_capacity(4096);
     let mut seq = 0;
     loop {
@@ -57,6 +92,9 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
             Ok(Telemetry::Rejected { frame, reason, at_ns }) => {
                 tracing::warn!(frame, reason = reason.name(), at_ns, "pose rejected");
             }
+            Ok(Telemetry::FeedbackRejected { seq, why, at_ns }) => {
+                tracing::warn!(seq, why, at_ns, "wheel feedback rejected");
+            }
             Ok(Telemetry::Transition { from, to, reason, at_ns }) => {
                 tracing::info!(
                     from = mode_name(from as u8),
@@ -66,6 +104,16 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                     "mode"
                 );
             }
+            Ok(Telemetry::DeadlineMiss { since_ns, detected_ns, periods }) => {
+                tracing::warn!(
+                    silent_ms = (detected_ns - since_ns) as f64 * 1e-6,
+                    periods,
+                    "pose deadline missed"
+                );
+                if let Some(w) = misses.as_mut() {
+                    writeln!(w, "{since_ns},{detected_ns},{periods}")?;
+                }
+            }
             Ok(Telemetry::Snapshot(s)) => {
                 seq += 1;
                 status.send(&status_message(&s, seq, &mut compute_ns))?;
@@ -74,7 +122,7 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
             Err(RecvTimeoutError::Disconnected) => break,
         }
     }
-    if let Some(mut w) = csv {
+    for mut w in [csv, misses].into_iter().flatten() {
         w.flush()?;
     }
     Ok(())

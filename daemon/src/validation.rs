@@ -14,11 +14,15 @@ pub struct Limits {
     pub max_yaw_rate_radps: f64,
     pub jump_margin_m: f64,
     pub jump_margin_rad: f64,
+    /// The stream's nominal frame period: a frame number may run ahead of the capture time by
+    /// no more than it allows.
+    pub frame_ns: u64,
 }
 
 impl Limits {
-    pub fn new(d: &scenario::Daemon) -> Self {
+    pub fn new(d: &scenario::Daemon, frame_rate_hz: f64) -> Self {
         Self {
+            frame_ns: (1e9 / frame_rate_hz) as u64,
             max_age_ns: ms_to_ns(d.pose_max_age_ms),
             future_tolerance_ns: ms_to_ns(d.future_tolerance_ms),
             max_speed_mps: d.max_speed_mps,
@@ -78,7 +82,7 @@ impl PoseValidator {
             return Err(RejectReason::TooOld);
         }
         if self.untrusted_stream == Some(pose.stream_id) {
-            return Err(RejectReason::OutOfOrder);
+            return Err(RejectReason::UntrustedStream);
         }
         if let Some(last) = self.last.filter(|last| last.stream_id == pose.stream_id) {
             if pose.frame == last.frame {
@@ -93,6 +97,13 @@ impl PoseValidator {
             }
             if pose.capture_time_ns <= last.capture_ns {
                 return Err(RejectReason::TimeWentBackwards);
+            }
+            // One frame per period, plus a fifth of slack for the source's clock and one frame
+            // of rounding: a number far ahead is corrupt, and accepting it would make every
+            // real frame after it look out of order.
+            let periods = (pose.capture_time_ns - last.capture_ns) as f64 / l.frame_ns as f64;
+            if (pose.frame - last.frame) as f64 > periods * 1.2 + 1.0 {
+                return Err(RejectReason::FrameJump);
             }
             let dt = (pose.capture_time_ns - last.capture_ns) as f64 * 1e-9;
             let moved = (pose.x - last.x).hypot(pose.y - last.y);
@@ -123,7 +134,7 @@ mod tests {
     const NOW: u64 = 10_000_000_000;
 
     fn validator() -> PoseValidator {
-        PoseValidator::new(Limits::new(&scenario::Daemon::default()))
+        PoseValidator::new(Limits::new(&scenario::Daemon::default(), 1e9 / FRAME_NS as f64))
     }
 
     fn pose(frame: u64, capture: u64, x: f64) -> MocapPose {
@@ -244,7 +255,10 @@ mod tests {
         // Frame 0 captured after frame 10: the numbering restarted without a new stream id.
         assert_eq!(v.check(&pose(0, NOW, 0.0), NOW), Err(RejectReason::OutOfOrder));
         // Even once its numbers pass the old ones.
-        assert_eq!(v.check(&pose(11, NOW + FRAME_NS, 0.0), NOW + FRAME_NS), Err(RejectReason::OutOfOrder));
+        assert_eq!(
+            v.check(&pose(11, NOW + FRAME_NS, 0.0), NOW + FRAME_NS),
+            Err(RejectReason::UntrustedStream)
+        );
         let mut other = pose(1, NOW + 2 * FRAME_NS, 0.0);
         other.stream_id = 43;
         assert_eq!(v.check(&other, other.capture_time_ns), Ok(()));
@@ -263,6 +277,17 @@ mod tests {
         let mut p = pose(0, NOW, 0.0);
         p.stream_id = 43;
         assert_eq!(v.check(&p, NOW), Ok(()));
+    }
+
+    #[test]
+    fn a_frame_number_far_ahead_is_refused_and_does_not_poison_the_stream() {
+        let mut v = primed();
+        assert_eq!(v.check(&pose(1_000_000_011, NOW, 0.0), NOW), Err(RejectReason::FrameJump));
+        // The real frames after it are still in order.
+        assert_eq!(v.check(&pose(11, NOW, 0.0), NOW), Ok(()));
+        // Frames the source skipped (its numbers follow its time) are fine.
+        let later = NOW + 10 * FRAME_NS;
+        assert_eq!(v.check(&pose(21, later, 0.0), later), Ok(()));
     }
 
     #[test]

@@ -128,13 +128,16 @@ wire_enum! {
         SourceEnded = 9 => "source-ended",
         /// Faults cleared; waiting for the configured run of valid poses.
         Recovering = 10 => "recovering",
+        /// The pose stream reset its numbering without a new stream id: stopped until the
+        /// source restarts with a new one (an operator must look).
+        StreamUntrusted = 11 => "stream-untrusted",
     }
 }
 
 /// One wheel-torque command (daemon -> plant).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("robot::TorqueCommand.v2")]
+#[type_name("robot::TorqueCommand.v3")]
 pub struct TorqueCommand {
     pub layout_version: u32,
     /// [`CommandMode`].
@@ -157,6 +160,10 @@ pub struct TorqueCommand {
     /// Receive to publish, i.e. the daemon's compute time for this command.
     pub compute_ns: u64,
     pub publish_time_ns: u64,
+    /// A TRACK command's torques may be applied until this instant and no later: the capture
+    /// of its pose plus the daemon's `pose_max_age_ms`. The plant brakes when it passes, so a
+    /// torque never rests on a pose older than that, whatever happens to the commands after it.
+    pub valid_until_ns: u64,
     pub tau_l: f64,
     pub tau_r: f64,
     /// CBF value of the critical obstacle (NaN without obstacles).
@@ -164,7 +171,7 @@ pub struct TorqueCommand {
     /// CLF value `V` (NaN in the hold law and in STOP).
     pub v_lyap: f64,
 }
-message!(TorqueCommand, version 2, topic "robot/daemon/command", buffer 8, history 0);
+message!(TorqueCommand, version 3, topic "robot/daemon/command", buffer 8, history 0);
 
 wire_enum! {
     /// What the plant's motors are doing.
@@ -177,6 +184,8 @@ wire_enum! {
         Brake = 2 => "brake",
         /// Braking because no valid command arrived within the watchdog timeout.
         Watchdog = 3 => "watchdog",
+        /// Braking because the TRACK command in force passed its `valid_until_ns`.
+        Expired = 4 => "expired",
     }
 }
 
@@ -253,13 +262,17 @@ wire_enum! {
         TimeWentBackwards = 7 => "time-went-backwards",
         /// Position or heading changed faster than the robot can move.
         Jump = 8 => "jump",
+        /// Frame number ahead of the last by more than the time between them allows.
+        FrameJump = 9 => "frame-jump",
+        /// From a stream that reset its numbering without a new stream id: never trusted again.
+        UntrustedStream = 10 => "untrusted-stream",
     }
 }
 
 /// The daemon's health, published at a low rate.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("robot::DaemonStatus.v1")]
+#[type_name("robot::DaemonStatus.v2")]
 pub struct DaemonStatus {
     pub layout_version: u32,
     /// Current [`CommandMode`].
@@ -286,4 +299,4 @@ pub struct DaemonStatus {
     pub compute_p99_ns: u64,
     pub compute_max_ns: u64,
 }
-message!(DaemonStatus, version 1, topic "robot/daemon/status", buffer 4, history 1);
+message!(DaemonStatus, version 2, topic "robot/daemon/status", buffer 4, history 1);

@@ -117,12 +117,12 @@ impl Ipc {
         &self.config
     }
 
-    fn data_service<T: Message>(
+    fn data_service_builder<T: Message>(
         &self,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
-    {
+    ) -> Result<iceoryx2::service::builder::publish_subscribe::Builder<T, (), ipc::Service>, IpcError> {
         let q = T::QOS;
-        self.node
+        Ok(self
+            .node
             .service_builder(&service_name(T::TOPIC)?)
             .publish_subscribe::<T>()
             .max_publishers(1)
@@ -130,9 +130,27 @@ impl Ipc {
             .max_nodes(q.max_nodes)
             .subscriber_max_buffer_size(q.buffer)
             .history_size(q.history)
-            .enable_safe_overflow(true)
+            .enable_safe_overflow(true))
+    }
+
+    fn data_service<T: Message>(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
+    {
+        self.data_service_builder::<T>()?
             .open_or_create()
             .map_err(|e| fail(format!("opening service {}", T::TOPIC))(&e))
+    }
+
+    /// How many publishers topic `T` has now (0 while its service does not exist). A process is
+    /// ready when its own publisher is up: a subscriber creates the service too, so the
+    /// service's existence says nothing about its writer.
+    pub fn publishers<T: Message>(&self) -> Result<usize, IpcError> {
+        match self.data_service_builder::<T>()?.open() {
+            Ok(service) => Ok(service.dynamic_config().number_of_publishers()),
+            Err(_) if !service_exists(&self.config, T::TOPIC)? => Ok(0),
+            Err(e) => Err(fail(format!("opening service {}", T::TOPIC))(&e)),
+        }
     }
 
     fn event_service<T: Message>(
@@ -262,4 +280,24 @@ impl<T: Message> Receiver<T> {
 pub fn service_exists(config: &Config, topic: &str) -> Result<bool, IpcError> {
     ipc::Service::does_exist(&service_name(topic)?, config, MessagingPattern::PublishSubscribe)
         .map_err(|e| fail(format!("looking up {topic}"))(&e))
+}
+
+/// Removes the namespace's global management segment (a few bytes of shared memory that iceoryx2
+/// keeps per namespace after the last node is gone) when no node of the namespace exists, dead or
+/// alive. Returns whether it removed it. Without this, every namespace a test or run used stays
+/// in `/dev/shm` for good.
+pub fn remove_namespace_if_empty(config: &Config) -> Result<bool, IpcError> {
+    let mut nodes = 0;
+    Node::<ipc::Service>::list(config, |_| {
+        nodes += 1;
+        CallbackProgression::Continue
+    })
+    .map_err(|e| fail("listing nodes")(&e))?;
+    if nodes > 0 {
+        return Ok(false);
+    }
+    // SAFETY: no node of the namespace exists, so no process uses the segment; a process that
+    // starts now recreates it.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(config) }
+        .map_err(|e| fail("removing the namespace's management segment")(&e))
 }

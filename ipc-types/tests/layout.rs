@@ -27,11 +27,11 @@ fn mocap_pose_layout() {
 
 #[test]
 fn torque_command_layout() {
-    assert_layout!(TorqueCommand, size 96, version 2, {
+    assert_layout!(TorqueCommand, size 104, version 3, {
         layout_version @ 0, mode @ 4, region @ 5, stop_reason @ 6, _pad @ 7, seq @ 8,
         pose_frame @ 16, pose_capture_time_ns @ 24, pose_publish_time_ns @ 32,
-        pose_receive_time_ns @ 40, compute_ns @ 48, publish_time_ns @ 56, tau_l @ 64, tau_r @ 72,
-        h @ 80, v_lyap @ 88,
+        pose_receive_time_ns @ 40, compute_ns @ 48, publish_time_ns @ 56, valid_until_ns @ 64,
+        tau_l @ 72, tau_r @ 80, h @ 88, v_lyap @ 96,
     });
 }
 
@@ -55,11 +55,11 @@ fn plant_state_layout() {
 
 #[test]
 fn daemon_status_layout() {
-    assert_layout!(DaemonStatus, size 176, version 1, {
+    assert_layout!(DaemonStatus, size 192, version 2, {
         layout_version @ 0, mode @ 4, stop_reason @ 5, _pad @ 6, seq @ 8, time_ns @ 16,
-        poses_accepted @ 24, poses_rejected @ 32, rejected_by_reason @ 40, deadline_misses @ 112,
-        overruns @ 120, stop_events @ 128, commands_published @ 136, telemetry_dropped @ 144,
-        compute_p50_ns @ 152, compute_p99_ns @ 160, compute_max_ns @ 168,
+        poses_accepted @ 24, poses_rejected @ 32, rejected_by_reason @ 40, deadline_misses @ 128,
+        overruns @ 136, stop_events @ 144, commands_published @ 152, telemetry_dropped @ 160,
+        compute_p50_ns @ 168, compute_p99_ns @ 176, compute_max_ns @ 184,
     });
 }
 
@@ -76,6 +76,6 @@ fn enums_round_trip_through_their_wire_values() {
     for (i, r) in RejectReason::ALL.iter().enumerate() {
         assert_eq!(*r as usize, i);
     }
-    assert_eq!(REJECT_REASONS, 9);
+    assert_eq!(REJECT_REASONS, 11);
     assert_eq!(PlantMode::from_u8(PlantMode::Watchdog as u8), Some(PlantMode::Watchdog));
 }

@@ -10,7 +10,13 @@ fn one_writer_per_topic_and_messages_arrive_with_a_wake_up() {
     unsafe { std::env::set_var(NAMESPACE_ENV, format!("svc-test-{}", std::process::id())) };
     let first = Ipc::new("first-daemon").unwrap();
     let second = Ipc::new("second-daemon").unwrap();
+    // A subscriber creates the service too: the service exists, its writer is not up.
+    let early = second.receiver::<TorqueCommand>().unwrap();
+    assert!(services::service_exists(first.config(), TorqueCommand::TOPIC).unwrap());
+    assert_eq!(first.publishers::<TorqueCommand>().unwrap(), 0, "ready before the writer is up");
     let sender = first.sender::<TorqueCommand>().unwrap();
+    assert_eq!(second.publishers::<TorqueCommand>().unwrap(), 1);
+    drop(early);
 
     let err = second.sender::<TorqueCommand>().err().expect("a second command writer was accepted");
     assert!(err.to_string().contains("another writer"), "{err}");
@@ -33,6 +39,12 @@ fn one_writer_per_topic_and_messages_arrive_with_a_wake_up() {
     let deadline = monotonic_ns() + 2_000_000;
     assert!(!receiver.wait_until(deadline).unwrap());
     assert!(monotonic_ns() >= deadline);
+
+    // Once every node is gone, the namespace itself can go: nothing stays in shared memory.
+    let config = first.config().clone();
+    assert!(!services::remove_namespace_if_empty(&config).unwrap(), "removed while nodes live");
+    drop((sender, receiver, first, second));
+    assert!(services::remove_namespace_if_empty(&config).unwrap(), "the namespace's segment was not there");
 }
 
 #[test]

@@ -26,7 +26,23 @@ pub struct BridgeSummary {
     pub lateness_p50_us: f64,
     pub lateness_p99_us: f64,
     pub lateness_max_us: f64,
+    /// The wake-ups that skipped frames, to be set against the machine's stalls (the first
+    /// [`LATE_WAKEUPS_KEPT`]; the count above has them all).
+    pub late_wakeups: Vec<LateWakeup>,
+    /// The pose faults of the schedule, as absolute `CLOCK_MONOTONIC` windows [ns].
+    pub fault_windows_ns: Vec<(u64, u64)>,
 }
+
+/// A wake-up more than a frame late: frames were skipped.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct LateWakeup {
+    pub due_ns: u64,
+    pub woke_ns: u64,
+    pub frames_skipped: u64,
+}
+
+/// How many late wake-ups a summary keeps (preallocated: the loop never allocates).
+pub const LATE_WAKEUPS_KEPT: usize = 10_000;
 
 pub struct Pacing {
     pub rate_hz: f64,
@@ -54,13 +70,19 @@ pub fn run(
     faults: &[Fault],
     shutdown: &AtomicBool,
 ) -> anyhow::Result<(BridgeSummary, Vec<Record>)> {
-    // A fresh stream id per run: frame numbers restart, and the daemon must know they may.
-    let stream_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
-    let mut summary = BridgeSummary { stream_id, ..Default::default() };
+    // A random stream id per run (from the OS entropy source): frame numbers restart, and the
+    // daemon must know they may.
+    let stream_id: u64 = rand::random();
+    let mut summary = BridgeSummary {
+        stream_id,
+        late_wakeups: Vec::with_capacity(LATE_WAKEUPS_KEPT),
+        ..Default::default()
+    };
     let mut lateness = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
     let frame_ns = (1e9 / pacing.rate_hz) as u64;
     let start = monotonic_ns() + frame_ns;
     let mut injector = Injector::new(faults, start);
+    summary.fault_windows_ns = injector.windows_ns();
     let mut frame: u64 = 0;
     let mut last_capture = 0;
     while !shutdown.load(Ordering::Relaxed) {
@@ -72,6 +94,9 @@ pub fn run(
             // Woken more than a frame late: those frames were never captured in time.
             let behind = (now - due) / frame_ns;
             summary.frames_skipped_late += behind;
+            if summary.late_wakeups.len() < LATE_WAKEUPS_KEPT {
+                summary.late_wakeups.push(LateWakeup { due_ns: due, woke_ns: now, frames_skipped: behind });
+            }
             frame += behind;
             continue;
         }

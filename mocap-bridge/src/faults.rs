@@ -34,6 +34,12 @@ pub struct Injector {
 }
 
 impl Injector {
+    /// The schedule's windows as absolute `CLOCK_MONOTONIC` times, for the run's report: a test
+    /// tells from them which frames the fault was meant to touch.
+    pub fn windows_ns(&self) -> Vec<(u64, u64)> {
+        self.windows.iter().map(|(a, b, _)| (self.start_ns + a, self.start_ns + b)).collect()
+    }
+
     pub fn new(faults: &[Fault], start_ns: u64) -> Self {
         // A delay lasts as long as the frame is held back.
         let windows: Vec<_> = faults

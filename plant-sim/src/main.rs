@@ -86,6 +86,12 @@ fn main() -> anyhow::Result<()> {
         Command::Run { scenario, run_dir, record_arrivals } => {
             let process = ipc_types::process::Process::start();
             let s = Scenario::load(&scenario)?;
+            anyhow::ensure!(
+                s.actuator.torque_limit_nm.is_finite(),
+                "{}: actuator.torque_limit_nm is inf: the real-time plant stands in for real motors, \
+                 which have a torque limit; set a finite one",
+                scenario.display()
+            );
             let summary =
                 plant_sim::realtime::run(&s, run_dir.as_ref(), record_arrivals.as_ref(), &process.shutdown)?;
             tracing::info!(?summary, "plant stopped");

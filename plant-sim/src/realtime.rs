@@ -18,10 +18,38 @@ use crate::dynamics::{Plant, State};
 
 /// What the motors do until the next command or tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Drive {
-    mode: PlantMode,
+pub struct Drive {
+    pub mode: PlantMode,
     /// Commanded torques (TRACK only).
-    torques: Torques,
+    pub torques: Torques,
+    /// Until when the TRACK torques may be applied (the command's `valid_until_ns`).
+    pub valid_until_ns: u64,
+}
+
+impl Drive {
+    pub const IDLE: Drive =
+        Drive { mode: PlantMode::Idle, torques: Torques { left: 0.0, right: 0.0 }, valid_until_ns: 0 };
+
+    /// What an accepted command asks for.
+    pub fn of(mode: CommandMode, cmd: &TorqueCommand) -> Self {
+        match mode {
+            CommandMode::Track => Drive {
+                mode: PlantMode::Track,
+                torques: Torques { left: cmd.tau_l, right: cmd.tau_r },
+                valid_until_ns: cmd.valid_until_ns,
+            },
+            CommandMode::Stop | CommandMode::Hold => Drive { mode: PlantMode::Brake, ..Self::IDLE },
+        }
+    }
+
+    /// The drive in force at `now_ns`: a TRACK past its validity brakes, whatever follows it.
+    pub fn at(self, now_ns: u64) -> Self {
+        if self.mode == PlantMode::Track && now_ns > self.valid_until_ns {
+            Drive { mode: PlantMode::Expired, ..Self::IDLE }
+        } else {
+            self
+        }
+    }
 }
 
 /// Accepts or refuses a command on arrival.
@@ -42,9 +70,14 @@ pub enum Refusal {
     FromTheFuture,
     /// Published no later than the last accepted command.
     OutOfOrder,
+    /// A TRACK whose validity ended before it arrived.
+    Expired,
 }
 
 impl CommandCheck {
+    /// Checks a command on arrival. Any well-formed STOP or HOLD is accepted, however old or out
+    /// of order: braking is always safe, and refusing it would leave an older TRACK in force.
+    /// Only TRACK is held to age, order and its validity window.
     pub fn check(
         &self,
         cmd: &TorqueCommand,
@@ -55,7 +88,10 @@ impl CommandCheck {
             return Err(Refusal::Layout);
         }
         let mode = CommandMode::from_u8(cmd.mode).ok_or(Refusal::UnknownMode(cmd.mode))?;
-        if mode == CommandMode::Track && !(cmd.tau_l.is_finite() && cmd.tau_r.is_finite()) {
+        if mode != CommandMode::Track {
+            return Ok(mode);
+        }
+        if !(cmd.tau_l.is_finite() && cmd.tau_r.is_finite()) {
             return Err(Refusal::NonFiniteTorque);
         }
         if cmd.publish_time_ns > now_ns + self.future_tolerance_ns {
@@ -67,6 +103,9 @@ impl CommandCheck {
         // Publish times, not sequence numbers: a restarted daemon counts from 1 again.
         if cmd.publish_time_ns <= last_publish_ns {
             return Err(Refusal::OutOfOrder);
+        }
+        if now_ns > cmd.valid_until_ns {
+            return Err(Refusal::Expired);
         }
         Ok(mode)
     }
@@ -88,6 +127,10 @@ pub struct PlantSummary {
     pub commands_accepted: u64,
     pub commands_rejected: u64,
     pub watchdog_trips: u64,
+    /// TRACK commands that ran out of validity while applied (no newer command in time).
+    pub track_expiries: u64,
+    /// The feedback faults of the schedule, as absolute `CLOCK_MONOTONIC` windows [ns].
+    pub feedback_fault_windows_ns: Vec<(u64, u64)>,
     /// Integrator ticks that started later than one tick period behind schedule.
     pub late_ticks: u64,
     /// How late ticks started against their schedule [us]: p50, p99, max.
@@ -139,7 +182,7 @@ pub fn run(
     }
     let mut state = State::from_initial(&scenario.initial);
     let mut state_ns = start_ns;
-    let mut drive = Drive { mode: PlantMode::Idle, torques: Torques::default() };
+    let mut drive = Drive::IDLE;
     let mut applied = plant.applied(brake_now(&state));
     let mut last_accepted_publish_ns = 0u64;
     let mut last_accepted_arrival_ns = 0u64;
@@ -155,6 +198,8 @@ pub fn run(
         commands_accepted: 0,
         commands_rejected: 0,
         watchdog_trips: 0,
+        track_expiries: 0,
+        feedback_fault_windows_ns: feedback_faults.iter().map(|&(a, b, _)| (a, b)).collect(),
         late_ticks: 0,
         tick_lateness_p50_us: 0.0,
         tick_lateness_p99_us: 0.0,
@@ -179,31 +224,23 @@ pub fn run(
             match check.check(&cmd, last_accepted_publish_ns, arrival) {
                 Ok(mode) => {
                     summary.commands_accepted += 1;
-                    last_accepted_publish_ns = cmd.publish_time_ns;
+                    last_accepted_publish_ns = last_accepted_publish_ns.max(cmd.publish_time_ns);
                     last_accepted_arrival_ns = arrival;
                     last_command_seq = cmd.seq;
                     if arrival_log.len() < arrival_log.capacity() {
                         arrival_log.push((cmd.seq, cmd.publish_time_ns, arrival));
                     }
-                    let next = match mode {
-                        CommandMode::Track => Drive {
-                            mode: PlantMode::Track,
-                            torques: Torques { left: cmd.tau_l, right: cmd.tau_r },
-                        },
-                        CommandMode::Stop | CommandMode::Hold => {
-                            Drive { mode: PlantMode::Brake, torques: Torques::default() }
-                        }
-                    };
                     if drive.mode == PlantMode::Watchdog {
                         tracing::warn!("valid commands again: watchdog released");
                     }
-                    drive = next;
+                    drive = Drive::of(mode, &cmd);
                 }
                 Err(refusal) => {
                     summary.commands_rejected += 1;
                     tracing::warn!(?refusal, seq = cmd.seq, "command refused");
                 }
             }
+            drive = expire(drive, arrival, &mut summary);
             applied = plant.applied(drive_torques(&drive, &state, &brake_now));
         }
 
@@ -224,13 +261,14 @@ pub fn run(
         k += 1;
         summary.ticks += 1;
 
+        drive = expire(drive, state_ns, &mut summary);
         let silent_for = state_ns.saturating_sub(last_accepted_arrival_ns.max(start_ns));
         // Before the first command the plant is idle, which already brakes.
-        let commanded = matches!(drive.mode, PlantMode::Track | PlantMode::Brake);
+        let commanded = matches!(drive.mode, PlantMode::Track | PlantMode::Brake | PlantMode::Expired);
         if commanded && silent_for > watchdog_ns {
             summary.watchdog_trips += 1;
             tracing::warn!(silent_ms = silent_for as f64 * 1e-6, "no valid command: watchdog brakes");
-            drive = Drive { mode: PlantMode::Watchdog, torques: Torques::default() };
+            drive = Drive { mode: PlantMode::Watchdog, ..Drive::IDLE };
         }
         applied = plant.applied(drive_torques(&drive, &state, &brake_now));
 
@@ -297,11 +335,23 @@ pub fn run(
     Ok(summary)
 }
 
+/// `drive` at `now_ns`, counting and logging a TRACK that has just run out of validity.
+/// Checked on every command arrival and every tick, so a torque outlives its validity by at most
+/// one tick.
+fn expire(drive: Drive, now_ns: u64, summary: &mut PlantSummary) -> Drive {
+    let in_force = drive.at(now_ns);
+    if in_force != drive {
+        summary.track_expiries += 1;
+        tracing::warn!(late_ns = now_ns - drive.valid_until_ns, "TRACK expired: braking");
+    }
+    in_force
+}
+
 /// The torque the motor drivers aim for: the command in TRACK, the braking law otherwise.
 fn drive_torques(drive: &Drive, state: &State, brake_now: &impl Fn(&State) -> Torques) -> Torques {
     match drive.mode {
         PlantMode::Track => drive.torques,
-        PlantMode::Idle | PlantMode::Brake | PlantMode::Watchdog => brake_now(state),
+        PlantMode::Idle | PlantMode::Brake | PlantMode::Watchdog | PlantMode::Expired => brake_now(state),
     }
 }
 
@@ -320,10 +370,44 @@ mod tests {
             layout_version: TorqueCommand::LAYOUT_VERSION,
             mode,
             publish_time_ns: publish,
+            valid_until_ns: publish + 20_000_000,
             tau_l: tau,
             tau_r: tau,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn a_braking_command_is_never_refused_for_age_or_order() {
+        for mode in [CommandMode::Stop, CommandMode::Hold] {
+            let m = mode as u8;
+            assert_eq!(check().check(&cmd(m, 0.0, NOW - 1_000_000_000), 0, NOW), Ok(mode));
+            assert_eq!(check().check(&cmd(m, 0.0, NOW - 10), NOW - 5, NOW), Ok(mode));
+            assert_eq!(check().check(&cmd(m, 0.0, NOW + 1_000_000_000), 0, NOW), Ok(mode));
+        }
+    }
+
+    #[test]
+    fn an_expired_track_is_refused_on_arrival() {
+        let mut c = cmd(0, 0.1, NOW - 1000);
+        c.valid_until_ns = NOW - 1;
+        assert_eq!(check().check(&c, 0, NOW), Err(Refusal::Expired));
+    }
+
+    #[test]
+    fn a_track_expires_while_applied() {
+        let c = cmd(0, 0.1, NOW);
+        let d = Drive::of(CommandMode::Track, &c);
+        assert_eq!(d.at(c.valid_until_ns), d, "still valid at its last instant");
+        let after = d.at(c.valid_until_ns + 1);
+        assert_eq!(after.mode, PlantMode::Expired);
+        assert_eq!(
+            drive_torques(&after, &State::default(), &|_| Torques { left: -1.0, right: -1.0 }).left,
+            -1.0
+        );
+        // Braking never expires.
+        let stop = Drive::of(CommandMode::Stop, &c);
+        assert_eq!(stop.at(u64::MAX), stop);
     }
 
     #[test]

@@ -38,6 +38,35 @@ pub(crate) fn positive(section: &str, key: &str, value: f64) -> Check {
     }
 }
 
+/// A duration in a unit of `unit_ns` nanoseconds: positive, at least 1 ns once converted (the
+/// processes count in ns; a value that rounds to 0 would divide by zero) and at most an hour
+/// (larger ones would overflow the deadlines computed from them).
+pub(crate) fn duration(section: &str, key: &str, value: f64, unit_ns: f64) -> Check {
+    positive(section, key, value)?;
+    let ns = value * unit_ns;
+    if (1.0..=3.6e12).contains(&ns) {
+        Ok(())
+    } else {
+        fail(section, key, format!("must be between 1 ns and one hour, got {value} ({ns} ns)"))
+    }
+}
+
+/// A duration that may be zero: at most an hour once converted ([`duration`]).
+pub(crate) fn short_duration(section: &str, key: &str, value: f64, unit_ns: f64) -> Check {
+    non_negative(section, key, value)?;
+    if value * unit_ns <= 3.6e12 {
+        Ok(())
+    } else {
+        fail(section, key, format!("must be at most one hour, got {value}"))
+    }
+}
+
+/// A rate [Hz] whose period is a duration ([`duration`]).
+pub(crate) fn rate(section: &str, key: &str, hz: f64) -> Check {
+    positive(section, key, hz)?;
+    duration(section, key, 1.0 / hz, 1e9)
+}
+
 /// `value` must be finite and at least `min`.
 pub(crate) fn at_least(section: &str, key: &str, value: f64, min: f64) -> Check {
     if value.is_finite() && value >= min {

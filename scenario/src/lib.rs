@@ -102,6 +102,62 @@ impl Scenario {
         for (i, fault) in self.faults.iter().enumerate() {
             fault.validate(&format!("faults[{i}]"))?;
         }
+        self.cross_check()
+    }
+
+    /// Relations between sections: each error names the key to change.
+    fn cross_check(&self) -> Result<(), (String, String)> {
+        let fail = |key: &str, reason: String| Err((key.to_string(), reason));
+        for (what, key, x, y) in [
+            ("start", "initial", self.initial.x_m, self.initial.y_m),
+            ("goal", "goal", self.goal.x_m, self.goal.y_m),
+        ] {
+            if let Some((i, o)) =
+                self.obstacles.iter().enumerate().find(|(_, o)| (x - o.x_m).hypot(y - o.y_m) <= o.radius_m)
+            {
+                return fail(
+                    key,
+                    format!("the {what} ({x}, {y}) is inside obstacles[{i}] (radius {} m)", o.radius_m),
+                );
+            }
+        }
+        let d = &self.daemon;
+        let frame_ms = 1e3 / self.timing.control_rate_hz;
+        // A pose arrives a frame (plus the source's latency) after the last: a deadline shorter
+        // than that is missed by every pose.
+        if d.pose_deadline_ms <= frame_ms + self.mocap.latency_ms {
+            return fail(
+                "daemon.pose_deadline_ms",
+                format!(
+                    "must exceed a frame ({frame_ms:.3} ms) plus mocap.latency_ms ({}), got {}",
+                    self.mocap.latency_ms, d.pose_deadline_ms
+                ),
+            );
+        }
+        if d.feedback_max_age_ms <= 1e3 / self.plant.rate_hz {
+            return fail(
+                "daemon.feedback_max_age_ms",
+                format!(
+                    "must exceed the plant's tick ({} ms), got {}",
+                    1e3 / self.plant.rate_hz,
+                    d.feedback_max_age_ms
+                ),
+            );
+        }
+        // The plant's watchdog is the last line of defence: it must not fire while the daemon
+        // does its job (a command every frame, a STOP every stop_repeat_ms while stopped, and
+        // at worst a pose deadline of silence before the STOP).
+        let busiest_gap_ms = d.stop_repeat_ms.max(d.pose_deadline_ms + frame_ms);
+        if self.plant.watchdog_timeout_ms <= busiest_gap_ms {
+            return fail(
+                "plant.watchdog_timeout_ms",
+                format!(
+                    "must exceed the longest silence of a working daemon ({busiest_gap_ms:.3} ms: daemon.stop_repeat_ms, \
+                     or daemon.pose_deadline_ms plus a frame), got {}",
+                    self.plant.watchdog_timeout_ms
+                ),
+            );
+        }
         Ok(())
     }
 }

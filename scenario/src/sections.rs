@@ -3,7 +3,9 @@
 
 use serde::Deserialize;
 
-use crate::error::{Check, at_least, finite, non_negative, positive, positive_or_inf, require};
+use crate::error::{
+    Check, at_least, duration, finite, non_negative, positive, positive_or_inf, rate, require, short_duration,
+};
 
 /// The robot's physical parameters (paper, eq:kinetics; Section 4.1 measured them).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -99,6 +101,11 @@ impl Controller {
         positive(s, "k_omega", self.k_omega)?;
         positive(s, "mu", self.mu)?;
         positive(s, "epsilon", self.epsilon)?;
+        // The CLF row's class-K term needs mu W Wdot to dominate: with epsilon >= mu the row is
+        // infeasible where b1 = 0 (the note on the CLF row).
+        require(self.epsilon < self.mu, s, "epsilon", || {
+            format!("must be < mu ({}), got {}", self.mu, self.epsilon)
+        })?;
         at_least(s, "m", self.m, 1.0)?;
         at_least(s, "gamma", self.gamma, 1.0)?;
         positive(s, "alpha_h_gain", self.alpha_h_gain)?;
@@ -201,7 +208,7 @@ impl Default for Timing {
 
 impl Timing {
     pub(crate) fn validate(&self, s: &str) -> Check {
-        positive(s, "control_rate_hz", self.control_rate_hz)?;
+        rate(s, "control_rate_hz", self.control_rate_hz)?;
         positive(s, "max_substep_s", self.max_substep_s)?;
         require(self.max_substep_s <= 0.1, s, "max_substep_s", || {
             format!("must be <= 0.1 s for a meaningful integration, got {}", self.max_substep_s)
@@ -209,8 +216,10 @@ impl Timing {
     }
 }
 
-/// What the motors do with a torque command. The paper's simulation has no limits; these are off
-/// by default and the offline summary reports when they bite.
+/// What the motors do with a torque command. The default limit, 0.5 N m per wheel, fits the
+/// paper's 1 kg robot on 3 cm wheels (the experiment peaks at 0.29 N m); the paper's idealised
+/// simulation sets `inf` to reproduce its equations, which the real-time plant refuses (a real
+/// motor has a limit). The offline summary reports when the limit bites.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Actuator {
@@ -224,7 +233,7 @@ pub struct Actuator {
 
 impl Default for Actuator {
     fn default() -> Self {
-        Self { torque_limit_nm: f64::INFINITY, dead_zone_nm: 0.0, viscous_friction_nms: 0.0 }
+        Self { torque_limit_nm: 0.5, dead_zone_nm: 0.0, viscous_friction_nms: 0.0 }
     }
 }
 
@@ -267,14 +276,14 @@ impl Default for Plant {
 
 impl Plant {
     pub(crate) fn validate(&self, s: &str) -> Check {
-        positive(s, "rate_hz", self.rate_hz)?;
+        rate(s, "rate_hz", self.rate_hz)?;
         require(self.rate_hz <= 20_000.0, s, "rate_hz", || {
             format!("must be <= 20000, got {}", self.rate_hz)
         })?;
-        positive(s, "watchdog_timeout_ms", self.watchdog_timeout_ms)?;
+        duration(s, "watchdog_timeout_ms", self.watchdog_timeout_ms, 1e6)?;
         positive(s, "brake_gain_per_s", self.brake_gain_per_s)?;
         positive(s, "brake_torque_nm", self.brake_torque_nm)?;
-        positive(s, "command_max_age_ms", self.command_max_age_ms)
+        duration(s, "command_max_age_ms", self.command_max_age_ms, 1e6)
     }
 }
 
@@ -315,6 +324,10 @@ impl Realtime {
     pub(crate) fn validate(&self, s: &str) -> Check {
         require(self.sched_fifo_priority <= 99, s, "sched_fifo_priority", || {
             format!("must be 0 (off) or 1-99, got {}", self.sched_fifo_priority)
+        })?;
+        // The kernel's CPU set has 1024 entries; a larger index is no CPU of any machine.
+        require(self.cpu_affinity.iter().all(|&c| c < 1024), s, "cpu_affinity", || {
+            format!("CPU numbers must be < 1024, got {:?}", self.cpu_affinity)
         })
     }
 }
@@ -392,10 +405,10 @@ impl Daemon {
             "controller",
             || format!("must be nominal, clf-qp or clf-cbf-qp, got {:?}", self.controller),
         )?;
-        positive(s, "pose_deadline_ms", self.pose_deadline_ms)?;
-        positive(s, "stop_repeat_ms", self.stop_repeat_ms)?;
-        positive(s, "pose_max_age_ms", self.pose_max_age_ms)?;
-        non_negative(s, "future_tolerance_ms", self.future_tolerance_ms)?;
+        duration(s, "pose_deadline_ms", self.pose_deadline_ms, 1e6)?;
+        duration(s, "stop_repeat_ms", self.stop_repeat_ms, 1e6)?;
+        duration(s, "pose_max_age_ms", self.pose_max_age_ms, 1e6)?;
+        short_duration(s, "future_tolerance_ms", self.future_tolerance_ms, 1e6)?;
         positive(s, "max_speed_mps", self.max_speed_mps)?;
         positive(s, "max_yaw_rate_radps", self.max_yaw_rate_radps)?;
         non_negative(s, "jump_margin_m", self.jump_margin_m)?;
@@ -404,13 +417,13 @@ impl Daemon {
             "must be >= 1".into()
         })?;
         require(self.resume_after_valid_poses >= 1, s, "resume_after_valid_poses", || "must be >= 1".into())?;
-        positive(s, "feedback_max_age_ms", self.feedback_max_age_ms)?;
-        positive(s, "compute_budget_us", self.compute_budget_us)?;
-        positive(s, "status_rate_hz", self.status_rate_hz)?;
+        duration(s, "feedback_max_age_ms", self.feedback_max_age_ms, 1e6)?;
+        duration(s, "compute_budget_us", self.compute_budget_us, 1e3)?;
+        rate(s, "status_rate_hz", self.status_rate_hz)?;
         require(self.telemetry_capacity >= 16, s, "telemetry_capacity", || {
             format!("must be >= 16, got {}", self.telemetry_capacity)
         })?;
-        non_negative(s, "spin_window_us", self.spin_window_us)?;
+        short_duration(s, "spin_window_us", self.spin_window_us, 1e3)?;
         self.realtime.validate(&format!("{s}.realtime"))
     }
 }
@@ -464,8 +477,8 @@ impl Mocap {
     pub(crate) fn validate(&self, s: &str) -> Check {
         non_negative(s, "position_noise_m", self.position_noise_m)?;
         non_negative(s, "yaw_noise_rad", self.yaw_noise_rad)?;
-        non_negative(s, "latency_ms", self.latency_ms)?;
-        non_negative(s, "spin_before_due_us", self.spin_before_due_us)?;
+        short_duration(s, "latency_ms", self.latency_ms, 1e6)?;
+        short_duration(s, "spin_before_due_us", self.spin_before_due_us, 1e3)?;
         require((0.0..1.0).contains(&self.drop_probability), s, "drop_probability", || {
             format!("must be in [0, 1), got {}", self.drop_probability)
         })

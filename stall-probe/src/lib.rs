@@ -1,7 +1,8 @@
-//! The machine's own stalls, measured beside a run. A thread sleeps to absolute 1 ms deadlines
-//! (as cyclictest does) and records every wake-up later than a threshold: on these VMs the whole
-//! machine pauses for several ms a few times a minute, and a deadline miss of the system is
-//! explained only when such a stall overlaps it.
+//! The machine's own stalls, measured beside a run. One thread per CPU, pinned to it, sleeps to
+//! absolute 1 ms deadlines (as `cyclictest -S` does) and records every wake-up later than a
+//! threshold: on these VMs the machine, or one of its virtual CPUs, pauses for several ms a few
+//! times a minute, and a deadline miss of the system is explained only when such a stall
+//! overlaps it. One thread per CPU, because a virtual CPU can be paused while the other runs.
 //!
 //! A stall is kept as the interval in which the probe could not run: from its previous wake-up
 //! (the last instant it is known to have run) to the late wake-up. The probe cannot see a pause
@@ -30,6 +31,8 @@ pub struct Stall {
     pub to_ns: u64,
     /// How late that wake-up was against its deadline.
     pub late_ns: u64,
+    /// The CPU the probe thread that saw it is pinned to.
+    pub cpu: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -50,7 +53,7 @@ impl Default for Config {
 }
 
 /// What the probe saw.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Report {
     pub config: Config,
     /// Whether the SCHED_FIFO priority was applied (false: refused or not asked for).
@@ -88,13 +91,98 @@ impl Report {
     }
 }
 
-/// Total time of `stalls` inside `[from_ns, to_ns]`.
-pub fn overlap_ns(stalls: &[Stall], from_ns: u64, to_ns: u64) -> u64 {
-    stalls.iter().map(|s| s.to_ns.min(to_ns).saturating_sub(s.from_ns.max(from_ns))).sum()
+/// The stall time that explains a deadline missed between `from_ns` and `to_ns` by a stream
+/// with period `period_ns`: without stalls a sample comes every period, so the machine must have
+/// stood still for at least the deadline less two periods (the sample's own spacing and one
+/// period of jitter) inside the window.
+pub fn stall_needed_for_miss_ns(deadline_ns: u64, period_ns: u64) -> u64 {
+    deadline_ns.saturating_sub(2 * period_ns)
 }
 
-/// The probe loop on the calling thread, until `stop` is set.
+impl Report {
+    /// Whether the stalls explain a deadline of `deadline_ns` missed between `from_ns` and
+    /// `to_ns` by a stream of period `period_ns` ([`stall_needed_for_miss_ns`]).
+    pub fn explains_miss(&self, from_ns: u64, to_ns: u64, deadline_ns: u64, period_ns: u64) -> bool {
+        self.overlap_ns(from_ns, to_ns) >= stall_needed_for_miss_ns(deadline_ns, period_ns).max(1)
+    }
+}
+
+/// The time inside `[from_ns, to_ns]` covered by any of `stalls` (their union: a pause of the
+/// whole machine, seen on every CPU, counts once).
+pub fn overlap_ns(stalls: &[Stall], from_ns: u64, to_ns: u64) -> u64 {
+    let mut clipped: Vec<(u64, u64)> =
+        stalls.iter().map(|s| (s.from_ns.max(from_ns), s.to_ns.min(to_ns))).filter(|(a, z)| a < z).collect();
+    clipped.sort_unstable();
+    let (mut total, mut reach) = (0, from_ns);
+    for (a, z) in clipped {
+        let a = a.max(reach);
+        if z > a {
+            total += z - a;
+            reach = z;
+        }
+    }
+    total
+}
+
+/// The CPUs this process may run on.
+fn cpus() -> Vec<usize> {
+    // SAFETY: cpu_set_t is plain data, filled by sched_getaffinity.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return vec![0];
+        }
+        (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect()
+    }
+}
+
+fn pin_to(cpu: usize) -> bool {
+    // SAFETY: as above; applies to the calling thread only.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// The probe on every CPU of the process until `stop` is set: one pinned thread each, their
+/// reports merged (stalls in time order).
 pub fn run(config: Config, stop: &AtomicBool) -> Report {
+    let reports: Vec<Report> = std::thread::scope(|scope| {
+        let threads: Vec<_> = cpus()
+            .into_iter()
+            .map(|cpu| {
+                std::thread::Builder::new()
+                    .name(format!("stall-probe-{cpu}"))
+                    .spawn_scoped(scope, move || run_on(cpu, config, stop))
+                    .expect("spawning a stall probe thread")
+            })
+            .collect();
+        threads.into_iter().map(|t| t.join().expect("a stall probe thread panicked")).collect()
+    });
+    merge(config, reports)
+}
+
+fn merge(config: Config, reports: Vec<Report>) -> Report {
+    let mut out = Report { config, fifo_applied: true, from_ns: 0, to_ns: u64::MAX, ..Default::default() };
+    for r in reports {
+        out.fifo_applied &= r.fifo_applied;
+        out.from_ns = out.from_ns.max(r.from_ns);
+        out.to_ns = out.to_ns.min(r.to_ns);
+        out.wakeups += r.wakeups;
+        out.latency_p50_us = out.latency_p50_us.max(r.latency_p50_us);
+        out.latency_p99_us = out.latency_p99_us.max(r.latency_p99_us);
+        out.worst_latency_us = out.worst_latency_us.max(r.worst_latency_us);
+        out.stalls.extend(r.stalls);
+        out.stalls_not_kept += r.stalls_not_kept;
+    }
+    out.stalls.sort_by_key(|s| s.from_ns);
+    out
+}
+
+/// One CPU's probe loop.
+fn run_on(cpu: usize, config: Config, stop: &AtomicBool) -> Report {
+    pin_to(cpu);
     let fifo_applied = config.fifo_priority > 0 && set_fifo(config.fifo_priority);
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("bounds");
     let mut stalls = Vec::with_capacity(MAX_STALLS);
@@ -111,7 +199,7 @@ pub fn run(config: Config, stop: &AtomicBool) -> Report {
         hist.saturating_record(late.max(1));
         if late >= config.threshold_ns {
             if stalls.len() < MAX_STALLS {
-                stalls.push(Stall { from_ns: last_woke, to_ns: woke, late_ns: late });
+                stalls.push(Stall { from_ns: last_woke, to_ns: woke, late_ns: late, cpu });
             } else {
                 not_kept += 1;
             }
@@ -171,15 +259,15 @@ mod tests {
     use super::*;
 
     fn stall(from_ns: u64, to_ns: u64) -> Stall {
-        Stall { from_ns, to_ns, late_ns: to_ns - from_ns }
+        Stall { from_ns, to_ns, late_ns: to_ns - from_ns, cpu: 0 }
     }
 
     #[test]
     fn overlap_counts_only_the_part_inside_the_window() {
-        let stalls = [stall(10, 20), stall(30, 40), stall(100, 200)];
+        let stalls = [stall(10, 20), stall(30, 40), stall(100, 200), stall(150, 170), stall(190, 210)];
         assert_eq!(overlap_ns(&stalls, 0, 5), 0);
         assert_eq!(overlap_ns(&stalls, 15, 35), 5 + 5);
-        assert_eq!(overlap_ns(&stalls, 0, 1000), 10 + 10 + 100);
+        assert_eq!(overlap_ns(&stalls, 0, 1000), 10 + 10 + 110, "overlapping stalls count once");
         assert_eq!(overlap_ns(&stalls, 150, 160), 10);
     }
 

@@ -25,8 +25,11 @@ struct Cli {
 fn main() -> anyhow::Result<()> {
     let process = ipc_types::process::Process::start();
     let cli = Cli::parse();
-    let config =
-        Config { period_ns: cli.period_us * 1000, threshold_ns: cli.threshold_us * 1000, fifo_priority: cli.fifo_priority };
+    let config = Config {
+        period_ns: cli.period_us * 1000,
+        threshold_ns: cli.threshold_us * 1000,
+        fifo_priority: cli.fifo_priority,
+    };
     let report = run(config, &process.shutdown);
     if cli.fifo_priority > 0 && !report.fifo_applied {
         tracing::warn!(priority = cli.fifo_priority, "SCHED_FIFO refused: the probe ran at normal priority");

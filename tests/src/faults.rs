@@ -3,8 +3,10 @@
 
 use std::path::Path;
 
+use daemon::telemetry::{MissWindow, read_misses};
 use ipc_types::messages::{CommandMode, PlantState, TorqueCommand};
 use scenario::Scenario;
+use stall_probe::Report;
 
 use crate::system::Recording;
 
@@ -17,6 +19,7 @@ pub struct Bounds {
     pub max_consecutive_rejections: u64,
     pub feedback_max_age_ns: u64,
     pub pose_max_age_ns: u64,
+    pub compute_budget_ns: u64,
     pub watchdog_ns: u64,
     pub tick_ns: u64,
     pub brake_gain_per_s: f64,
@@ -32,6 +35,7 @@ impl Bounds {
             max_consecutive_rejections: s.daemon.max_consecutive_rejections as u64,
             feedback_max_age_ns: ms(s.daemon.feedback_max_age_ms),
             pose_max_age_ns: ms(s.daemon.pose_max_age_ms),
+            compute_budget_ns: (s.daemon.compute_budget_us * 1e3) as u64,
             watchdog_ns: ms(s.plant.watchdog_timeout_ms),
             tick_ns: (1e9 / s.plant.rate_hz) as u64,
             brake_gain_per_s: s.plant.brake_gain_per_s,
@@ -60,6 +64,46 @@ impl Bounds {
     pub fn braking_ns(&self, speed: f64) -> u64 {
         (((speed.max(1e-3) / 1e-3).ln() / self.brake_gain_per_s + 0.1) * 1e9) as u64
     }
+}
+
+/// A reaction from `from_ns` to `to_ns`, held to `bound_ns`: a reaction may be late by no more
+/// than the machine stood still in between (a stall holds every process up by its length).
+/// Returns the reaction.
+pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stalls: &Report) -> u64 {
+    let reaction = to_ns.saturating_sub(from_ns);
+    let allowance = stalls.overlap_ns(from_ns, to_ns);
+    let ms = |ns: u64| ns as f64 * 1e-6;
+    assert!(
+        reaction <= bound_ns + allowance,
+        "{what}: {:.3} ms, bound {:.3} ms + {:.3} ms of machine stalls in between",
+        ms(reaction),
+        ms(bound_ns),
+        ms(allowance)
+    );
+    if reaction > bound_ns {
+        println!(
+            "{what}: {:.3} ms, over the bound by less than the {:.3} ms the machine stalled",
+            ms(reaction),
+            ms(allowance)
+        );
+    }
+    reaction
+}
+
+/// The deadlines the daemon in `dir` missed that no stall of the machine explains, outside the
+/// windows `[from, to]` of `injected` (where the fault itself is the explanation).
+pub fn unexplained_misses(
+    dir: &Path,
+    b: &Bounds,
+    stalls: &Report,
+    injected: &[(u64, u64)],
+) -> Vec<MissWindow> {
+    read_misses(dir)
+        .expect("reading the daemon's missed deadlines")
+        .into_iter()
+        .filter(|m| !injected.iter().any(|&(a, z)| m.since_ns < z && m.detected_ns > a))
+        .filter(|m| !stalls.explains_miss(m.since_ns, m.detected_ns, b.pose_deadline_ns, b.frame_ns))
+        .collect()
 }
 
 /// A frame the bridge's fault injector touched (`faults.csv`).

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 use ipc_types::clock::monotonic_ns;
-use ipc_types::messages::{ActuatorFeedback, DaemonStatus, MocapPose, PlantState, TorqueCommand};
+use ipc_types::messages::{ActuatorFeedback, DaemonStatus, Message, MocapPose, PlantState, TorqueCommand};
 use ipc_types::services::{self, Ipc, NAMESPACE_ENV};
 
 /// One system test at a time, across the test binary.
@@ -128,12 +128,12 @@ impl Harness {
         Proc { name: name.to_string(), child: Some(child), status: None }
     }
 
-    /// Waits until `topic`'s service exists.
-    pub fn wait_ready(&self, topic: &str) {
-        let config = services::config_for(&self.namespace).unwrap();
+    /// Waits until topic `T` has its publisher: the process that writes it is up.
+    pub fn wait_ready<T: Message>(&self) {
+        let ipc = Ipc::in_namespace("test-ready", &self.namespace).unwrap();
         let start = Instant::now();
-        while !services::service_exists(&config, topic).unwrap() {
-            assert!(start.elapsed() < Duration::from_secs(20), "{topic} never appeared");
+        while ipc.publishers::<T>().unwrap() == 0 {
+            assert!(start.elapsed() < Duration::from_secs(20), "{} never got its publisher", T::TOPIC);
             std::thread::sleep(Duration::from_millis(10));
         }
     }
@@ -165,11 +165,11 @@ impl Harness {
             self.spawn(name, bin, &args)
         };
         let plant = spawn("plant-sim", "plant-sim", args(&["run", "--scenario"], plant_args));
-        self.wait_ready("robot/plant/truth");
+        self.wait_ready::<PlantState>();
         let daemon = spawn("daemon", "daemon", args(&["--scenario"], daemon_args));
-        self.wait_ready("robot/daemon/command");
+        self.wait_ready::<TorqueCommand>();
         let bridge = spawn("mocap-bridge", "mocap-bridge", args(&["--scenario"], bridge_args));
-        self.wait_ready("robot/mocap/pose");
+        self.wait_ready::<MocapPose>();
         System { plant, daemon, bridge }
     }
 
@@ -221,8 +221,18 @@ impl Harness {
 }
 
 impl Drop for Harness {
+    /// Leaves nothing behind: dead nodes' resources, and the run directory unless the test
+    /// failed (then it is kept for a look, and named).
     fn drop(&mut self) {
         self.clean_dead_nodes();
+        if let Ok(config) = services::config_for(&self.namespace) {
+            let _ = services::remove_namespace_if_empty(&config);
+        }
+        if std::thread::panicking() {
+            eprintln!("run directory kept: {}", self.dir.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
     }
 }
 
@@ -246,19 +256,22 @@ impl System {
 }
 
 /// Everything that travelled, each with the time the recorder took it.
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Clone)]
 pub struct Recording {
     pub poses: Vec<(u64, MocapPose)>,
     pub commands: Vec<(u64, TorqueCommand)>,
     pub truth: Vec<(u64, PlantState)>,
     pub feedback: Vec<(u64, ActuatorFeedback)>,
     pub status: Vec<(u64, DaemonStatus)>,
+    /// The machine's own stalls over the recording, what a late reaction is measured against.
+    pub stalls: stall_probe::Report,
 }
 
-/// Records every topic from a thread of the test process.
+/// Records every topic from a thread of the test process, with a stall probe beside it.
 pub struct Recorder {
     stop: Arc<AtomicBool>,
     handle: JoinHandle<Recording>,
+    probe: stall_probe::Probe,
 }
 
 impl Recorder {
@@ -267,6 +280,7 @@ impl Recorder {
         let flag = stop.clone();
         let namespace = namespace.to_string();
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let probe = stall_probe::Probe::start(stall_probe::Config::default());
         let handle = std::thread::spawn(move || {
             let ipc = Ipc::in_namespace("test-recorder", &namespace).unwrap();
             let poses = ipc.receiver::<MocapPose>().unwrap();
@@ -275,7 +289,14 @@ impl Recorder {
             let feedback = ipc.receiver::<ActuatorFeedback>().unwrap();
             let status = ipc.receiver::<DaemonStatus>().unwrap();
             ready_tx.send(()).unwrap();
-            let mut rec = Recording::default();
+            let mut rec = Recording {
+                poses: Vec::new(),
+                commands: Vec::new(),
+                truth: Vec::new(),
+                feedback: Vec::new(),
+                status: Vec::new(),
+                stalls: stall_probe::Report::default(),
+            };
             while !flag.load(Ordering::Relaxed) {
                 // Wake on commands, at least every millisecond for the 1 kHz plant topics.
                 commands.wait_until(monotonic_ns() + 1_000_000).unwrap();
@@ -299,12 +320,14 @@ impl Recorder {
             rec
         });
         ready_rx.recv().expect("the recorder did not start");
-        Self { stop, handle }
+        Self { stop, handle, probe }
     }
 
     pub fn finish(self) -> Recording {
         self.stop.store(true, Ordering::Relaxed);
-        self.handle.join().expect("the recorder panicked")
+        let mut rec = self.handle.join().expect("the recorder panicked");
+        rec.stalls = self.probe.finish();
+        rec
     }
 }
 

@@ -92,6 +92,7 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
     stop.store(true, Ordering::Relaxed);
     bridge.join().unwrap();
     plant.join().unwrap();
+    ipc_types::services::remove_namespace_if_empty(&ipc_types::services::config().unwrap()).unwrap();
 
     let (allocations, published) = (a1 - a0, p1 - p0);
     println!(

@@ -8,6 +8,7 @@ use std::collections::HashMap;
 use std::process::Command;
 use std::time::Duration;
 
+use daemon::telemetry::read_misses;
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{CommandMode, Message, PlantMode, StopReason, TorqueCommand};
 use ipc_types::services::Ipc;
@@ -74,20 +75,19 @@ fn acted_on_touched(run: &Run, original_allowed: bool) -> usize {
 /// valid poses with; when every touched frame was invalid (`touched_invalid`), also counted in
 /// frame numbers past the last touched frame. Returns the reactions.
 fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Vec<u64> {
-    let wins = windows(&run.touched, 500_000_000);
-    assert_eq!(wins.len(), REPEATS as usize, "{name}: expected {REPEATS} fault windows, got {}", wins.len());
+    let wins = touched_windows(run, name);
     let mut reactions = Vec::new();
     for w in &wins {
         let first = w.first().unwrap();
         let last_good =
             last_acted_capture_before(&run.cmds, first.scheduled_ns).expect("no good pose before the fault");
         let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the fault");
-        let reaction = stop.publish_time_ns - last_good;
-        assert!(
-            reaction <= run.b.invalid_pose_stop_ns(),
-            "{name}: STOP {:.3} ms after the last good pose, bound {:.3} ms",
-            reaction as f64 * 1e-6,
-            run.b.invalid_pose_stop_ns() as f64 * 1e-6
+        let reaction = check_reaction(
+            &format!("{name}: STOP after the last good pose"),
+            last_good,
+            stop.publish_time_ns,
+            run.b.invalid_pose_stop_ns(),
+            &run.rec.stalls,
         );
         reactions.push(reaction);
         let resumed =
@@ -117,6 +117,31 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Vec
         }
     }
     reactions
+}
+
+/// The touched frames of each scheduled fault window. A window may go untouched only when the
+/// machine stood still through it (the bridge, woken late, skipped its frames).
+fn touched_windows(run: &Run, name: &str) -> Vec<Vec<Touched>> {
+    let mocap = read_report(&run._h.dir, "mocap.json");
+    let scheduled: Vec<(u64, u64)> = serde_json::from_value(mocap["fault_windows_ns"].clone()).unwrap();
+    assert_eq!(scheduled.len(), REPEATS as usize, "{name}: {} windows scheduled", scheduled.len());
+    let mut out = Vec::new();
+    for (a, z) in scheduled {
+        let w: Vec<Touched> =
+            run.touched.iter().filter(|t| (a..z.max(a + 1)).contains(&t.scheduled_ns)).cloned().collect();
+        if w.is_empty() {
+            let stalled = run.rec.stalls.overlap_ns(a, z);
+            assert!(
+                stalled + 2 * run.b.frame_ns >= z - a,
+                "{name}: the window at {a} was never applied, and the machine stalled only {stalled} ns of it"
+            );
+            println!("{name}: window skipped whole by a machine stall of {:.1} ms", stalled as f64 * 1e-6);
+            continue;
+        }
+        out.push(w);
+    }
+    assert!(!out.is_empty(), "{name}: no fault window was applied");
+    out
 }
 
 /// The common case: the fault's poses must not be acted on, the robot stopped, and recovered.
@@ -214,7 +239,8 @@ fn pose_frames_reordered() {
         acting.windows(2).all(|w| w[1] > w[0]),
         "{name}: acted on a frame older than one already acted on"
     );
-    assert_eq!(run.daemon["deadline_misses"], 0, "{name}");
+    let unexplained = unexplained_misses(&run._h.dir, &run.b, &run.rec.stalls, &[]);
+    assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
     report(name, None, &[], &format!("no STOP needed: {out_of_order} late frames rejected, order kept"));
 }
 
@@ -229,12 +255,18 @@ fn pose_frame_numbers_reset() {
     let first = run.touched.first().expect("no reset happened");
     let last_good = last_acted_capture_before(&run.cmds, first.scheduled_ns).unwrap();
     let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the reset");
-    let reaction = stop.publish_time_ns - last_good;
-    assert!(reaction <= run.b.invalid_pose_stop_ns(), "{name}: STOP after {reaction} ns");
+    let reaction =
+        check_reaction(name, last_good, stop.publish_time_ns, run.b.invalid_pose_stop_ns(), &run.rec.stalls);
     assert!(first_acting_after(&run.cmds, stop.publish_time_ns).is_none(), "{name}: acted after the reset");
     let speed = speed_at(&run.rec, stop.publish_time_ns);
     let rest = at_rest_from(&run.rec, stop.publish_time_ns).expect("never at rest");
-    assert!(rest - stop.publish_time_ns <= run.b.braking_ns(speed), "{name}: not at rest in time");
+    check_reaction(
+        &format!("{name}: at rest"),
+        stop.publish_time_ns,
+        rest,
+        run.b.braking_ns(speed),
+        &run.rec.stalls,
+    );
     report(name, Some(run.b.invalid_pose_stop_ns()), &[reaction], "STOP for good, at rest");
 }
 
@@ -253,13 +285,49 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
     let _serial = serial();
     let name = "pose 0.5 ms inside the deadline";
     let under = delayed_pose(name, -0.5);
-    assert_eq!(under.daemon["deadline_misses"], 0, "{name}: {}", under.daemon);
-    assert_eq!(
-        under.daemon["stop_events"], 1,
-        "{name}: only the end of the stream may stop: {}",
-        under.daemon
-    );
-    report(name, None, &[], "no STOP (3 of 3)");
+    // Whether the delayed pose made it depends on when the daemon actually took it, which the
+    // machine's scheduling moves by a fraction of a ms: the daemon must miss the deadline
+    // exactly when it took the pose after it, and it must have made it at least once.
+    let misses = read_misses(&under._h.dir).unwrap();
+    let mut inside = 0;
+    let mut windows_ns = Vec::new();
+    for w in touched_windows(&under, name) {
+        let delayed = w.first().unwrap();
+        let cmd = under
+            .cmds
+            .iter()
+            .find(|c| c.pose_frame == delayed.frame && c.pose_capture_time_ns == delayed.capture_ns)
+            .expect("the delayed pose was never answered");
+        let previous = under
+            .cmds
+            .iter()
+            .filter(|c| c.pose_capture_time_ns < delayed.capture_ns && c.pose_frame != 0)
+            .map(|c| c.pose_capture_time_ns)
+            .max()
+            .unwrap();
+        let deadline = previous + under.b.pose_deadline_ns;
+        let missed = misses.iter().any(|m| m.since_ns < cmd.pose_receive_time_ns && m.detected_ns > previous);
+        // The deadline is checked a few us before the pose's receive time is taken.
+        if cmd.pose_receive_time_ns <= deadline {
+            assert!(
+                !missed,
+                "{name}: taken {} us before its deadline, yet missed",
+                (deadline - cmd.pose_receive_time_ns) / 1000
+            );
+            inside += 1;
+        } else if cmd.pose_receive_time_ns > deadline + 100_000 {
+            assert!(
+                missed,
+                "{name}: taken {} us after its deadline, no miss",
+                (cmd.pose_receive_time_ns - deadline) / 1000
+            );
+        }
+        windows_ns.push((previous, cmd.pose_receive_time_ns));
+    }
+    assert!(inside >= 1, "{name}: the delayed pose never arrived inside its deadline");
+    let unexplained = unexplained_misses(&under._h.dir, &under.b, &under.rec.stalls, &windows_ns);
+    assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
+    report(name, None, &[], &format!("no STOP when taken inside the deadline ({inside} of {REPEATS})"));
 
     let name = "pose 0.5 ms past the deadline";
     let over = delayed_pose(name, 0.5);
@@ -300,6 +368,7 @@ fn second_daemon_is_refused() {
     let name = "second daemon started";
     let h = Harness::new("second-daemon");
     let path = workspace().join("scenarios/paper-experiment.toml");
+    let rec = h.record();
     let sys = h.start_system(&path);
     std::thread::sleep(Duration::from_millis(800));
     let mut second = h.spawn("daemon-2", "daemon", &["--scenario", path.to_str().unwrap()]);
@@ -310,8 +379,9 @@ fn second_daemon_is_refused() {
     let log = h.log("daemon-2");
     assert!(log.contains("another daemon"), "{name}: unclear error: {log}");
     assert!(statuses.iter().all(|s| s.success()));
-    let daemon = read_report(&h.dir, "daemon.json");
-    assert_eq!(daemon["deadline_misses"], 0, "{name}: the first daemon was disturbed");
+    let b = Bounds::of(&Scenario::load(&path).unwrap());
+    let unexplained = unexplained_misses(&h.dir, &b, &rec.finish().stalls, &[]);
+    assert!(unexplained.is_empty(), "{name}: the first daemon was disturbed: {unexplained:?}");
     report(name, None, &[], "refused (max one command publisher), exit 1, first daemon undisturbed");
 }
 
@@ -319,28 +389,24 @@ fn second_daemon_is_refused() {
 fn feedback_fault(name: &str, kind: &str) {
     let _serial = serial();
     let run = run_with(name, &repeated(kind, 100.0, ""), 4.0, &[]);
-    let mut fb: Vec<_> = run.rec.feedback.iter().map(|(_, f)| *f).collect();
-    fb.sort_by_key(|f| f.seq);
-    // Where feedback stopped advancing: a gap in time (stop) or the same stamp again (stale).
-    let mut onsets = Vec::new();
-    for w in fb.windows(2) {
-        let gap = w[1].time_ns.saturating_sub(w[0].time_ns);
-        if (gap > 5 * run.b.tick_ns || w[1].time_ns == w[0].time_ns)
-            && onsets.last().is_none_or(|&o: &u64| w[0].time_ns > o + 500_000_000)
-        {
-            onsets.push(w[0].time_ns);
-        }
-    }
-    assert_eq!(onsets.len(), REPEATS as usize, "{name}: found {} feedback faults", onsets.len());
+    // The plant reports when it injected: the onset is the last fresh feedback before each
+    // window (a pause of the machine is never taken for the fault).
+    let plant = read_report(&run._h.dir, "plant.json");
+    let injected: Vec<(u64, u64)> =
+        serde_json::from_value(plant["feedback_fault_windows_ns"].clone()).unwrap();
+    assert_eq!(injected.len(), REPEATS as usize, "{name}: the plant injected {} faults", injected.len());
     let mut reactions = Vec::new();
-    for &fresh in &onsets {
+    for &(start, end) in &injected {
+        let fresh = run.rec.feedback.iter().map(|(_, f)| f.time_ns).filter(|&t| t <= start).max().unwrap();
         let stop = first_stop_after(&run.cmds, fresh).expect("no STOP");
-        assert_eq!(stop.stop_reason, StopReason::FeedbackStale as u8, "{name}: STOP for another reason");
-        let reaction = stop.publish_time_ns - fresh;
-        assert!(
-            reaction <= run.b.feedback_stop_ns(),
-            "{name}: STOP {reaction} ns after the last fresh feedback"
-        );
+        let stale_stop = run
+            .cmds
+            .iter()
+            .find(|c| c.publish_time_ns > fresh && c.stop_reason == StopReason::FeedbackStale as u8)
+            .expect("no feedback-stale STOP");
+        assert!(stale_stop.publish_time_ns < end, "{name}: the feedback-stale STOP came after the fault");
+        let reaction =
+            check_reaction(name, fresh, stop.publish_time_ns, run.b.feedback_stop_ns(), &run.rec.stalls);
         reactions.push(reaction);
         let resumed = first_acting_after(&run.cmds, stop.publish_time_ns).expect("never resumed");
         assert!(resumed.publish_time_ns > fresh + 100_000_000, "{name}: resumed inside the fault");
@@ -369,18 +435,22 @@ fn plant_refuses_lying_commands() {
     let s = Scenario::load(&path).unwrap();
     let b = Bounds::of(&s);
     let mut plant = h.spawn("plant-sim", "plant-sim", &["run", "--scenario", path.to_str().unwrap()]);
-    h.wait_ready("robot/plant/truth");
+    h.wait_ready::<ipc_types::messages::PlantState>();
     let rec = h.record();
     let ipc = Ipc::in_namespace("liar", &h.namespace).unwrap();
     let tx = ipc.sender::<TorqueCommand>().unwrap();
-    let cmd = |mode: u8, tau: f64, seq: u64| TorqueCommand {
-        layout_version: TorqueCommand::LAYOUT_VERSION,
-        mode,
-        seq,
-        publish_time_ns: monotonic_ns(),
-        tau_l: tau,
-        tau_r: tau,
-        ..Default::default()
+    let cmd = |mode: u8, tau: f64, seq: u64| {
+        let now = monotonic_ns();
+        TorqueCommand {
+            layout_version: TorqueCommand::LAYOUT_VERSION,
+            mode,
+            seq,
+            publish_time_ns: now,
+            valid_until_ns: now + b.pose_max_age_ns,
+            tau_l: tau,
+            tau_r: tau,
+            ..Default::default()
+        }
     };
     let mut seq = 0;
     let mut last_valid_ns = 0;
@@ -404,8 +474,13 @@ fn plant_refuses_lying_commands() {
     let rejected = fb.iter().map(|f| f.commands_rejected).max().unwrap();
     assert!(rejected >= 290, "{name}: the plant refused only {rejected} of 300 lying commands");
     let tripped = fb.iter().find(|f| f.plant_mode == PlantMode::Watchdog as u8).expect("no watchdog");
-    let reaction = tripped.time_ns - tripped.last_command_receive_ns;
-    assert!(reaction <= b.watchdog_stop_ns(), "{name}: watchdog after {reaction} ns");
+    let reaction = check_reaction(
+        name,
+        tripped.last_command_receive_ns,
+        tripped.time_ns,
+        b.watchdog_stop_ns(),
+        &rec.stalls,
+    );
     assert!(
         tripped.last_command_receive_ns >= last_valid_ns,
         "the watchdog measured from an invalid command"
@@ -413,7 +488,7 @@ fn plant_refuses_lying_commands() {
     let speed = speed_at(&rec, tripped.time_ns);
     assert!(speed > 0.05, "{name}: the robot was not moving ({speed})");
     let rest = at_rest_from(&rec, tripped.time_ns).expect("never at rest");
-    assert!(rest - tripped.time_ns <= b.braking_ns(speed));
+    check_reaction(&format!("{name}: at rest"), tripped.time_ns, rest, b.braking_ns(speed), &rec.stalls);
     report(
         name,
         Some(b.watchdog_stop_ns()),
@@ -469,7 +544,8 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
         }
     }
     let cmds = commands(&rec);
-    let (reaction, bound, stop_ns) = match target {
+    // (from, to, bound): the reaction runs from `from` to `to`.
+    let (from_ns, stop_ns, bound) = match target {
         Target::Bridge if sig == libc::SIGTERM => {
             // A clean stop announces the end of the stream in the next frame's slot: STOP within
             // two frames (that slot, and one of wake-ups) of the last pose published.
@@ -483,13 +559,13 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 .unwrap();
             let stop = first_stop_after(&cmds, last_pose).expect("no STOP");
             assert_eq!(stop.stop_reason, StopReason::SourceEnded as u8, "a clean bridge stop is announced");
-            (stop.publish_time_ns - last_pose, 2 * b.frame_ns, stop.publish_time_ns)
+            (last_pose, stop.publish_time_ns, 2 * b.frame_ns)
         }
         Target::Bridge => {
             // Measured from the last pose the daemon acted on.
             let last_good = last_acted_capture_before(&cmds, signalled_ns + b.frame_ns).unwrap();
             let stop = first_stop_after(&cmds, last_good).expect("no STOP");
-            (stop.publish_time_ns - last_good, b.pose_deadline_ns + b.frame_ns, stop.publish_time_ns)
+            (last_good, stop.publish_time_ns, b.pose_deadline_ns + b.frame_ns)
         }
         Target::Daemon => {
             let fb: Vec<_> =
@@ -505,15 +581,26 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 assert_eq!(last.stop_reason, StopReason::Shutdown as u8);
                 let braking =
                     fb.iter().find(|f| f.plant_mode == PlantMode::Brake as u8).expect("plant never braked");
-                (
-                    braking.time_ns.saturating_sub(signalled_ns),
-                    b.pose_deadline_ns + b.frame_ns,
-                    braking.time_ns,
-                )
+                (signalled_ns, braking.time_ns, b.pose_deadline_ns + b.frame_ns)
             } else {
                 let tripped =
                     fb.iter().find(|f| f.plant_mode == PlantMode::Watchdog as u8).expect("no watchdog");
-                (tripped.time_ns - tripped.last_command_receive_ns, b.watchdog_stop_ns(), tripped.time_ns)
+                if let Some(pause) = resume_after {
+                    // Held up past its deadline, the daemon missed it itself: the first command
+                    // after SIGCONT is a STOP, never a TRACK on the queued poses.
+                    let continued_ns = signalled_ns + pause.as_nanos() as u64;
+                    let first = cmds
+                        .iter()
+                        .find(|c| c.publish_time_ns > continued_ns)
+                        .expect("no command after SIGCONT");
+                    assert_eq!(first.mode, CommandMode::Stop as u8, "acted at once after a stall: {first:?}");
+                    let misses = read_misses(&h.dir).unwrap();
+                    assert!(
+                        misses.iter().any(|m| m.since_ns < continued_ns && m.detected_ns > continued_ns),
+                        "the daemon's own stall is not a missed deadline: {misses:?}"
+                    );
+                }
+                (tripped.last_command_receive_ns, tripped.time_ns, b.watchdog_stop_ns())
             }
         }
         Target::Plant => {
@@ -527,28 +614,31 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 .unwrap();
             let stop = first_stop_after(&cmds, last_fb).expect("no STOP");
             assert_eq!(stop.stop_reason, StopReason::FeedbackStale as u8);
-            (stop.publish_time_ns - last_fb, b.feedback_stop_ns(), stop.publish_time_ns)
+            (last_fb, stop.publish_time_ns, b.feedback_stop_ns())
         }
     };
-    assert!(
-        reaction <= bound,
-        "reaction {:.3} ms, bound {:.3} ms",
-        reaction as f64 * 1e-6,
-        bound as f64 * 1e-6
-    );
-    // Nothing acted on a pose older than the maximum age.
+    let reaction = check_reaction("signal", from_ns, stop_ns, bound, &rec.stalls);
+    // Nothing acted on a pose older than the maximum age (taken no older than that, and at
+    // most the compute budget later, else it would have been replaced by STOP), and no TRACK
+    // was valid past it.
     assert!(
         cmds.iter()
             .filter(|c| is_acting(c))
-            .all(|c| c.publish_time_ns - c.pose_capture_time_ns <= b.pose_max_age_ns),
+            .all(|c| c.publish_time_ns - c.pose_capture_time_ns <= b.pose_max_age_ns + b.compute_budget_ns),
         "acted on a stale pose"
+    );
+    assert!(
+        cmds.iter()
+            .filter(|c| c.mode == CommandMode::Track as u8)
+            .all(|c| c.valid_until_ns == c.pose_capture_time_ns + b.pose_max_age_ns),
+        "a TRACK valid past its pose's maximum age"
     );
     let mut rest_ms = f64::NAN;
     if target != Target::Plant && resume_after.is_none() {
         let speed = speed_at(&rec, stop_ns);
         assert!(speed > 0.05, "the robot was not moving ({speed})");
         let rest = at_rest_from(&rec, stop_ns).expect("never at rest");
-        assert!(rest - stop_ns <= b.braking_ns(speed), "not at rest within the braking bound");
+        check_reaction("at rest", stop_ns, rest, b.braking_ns(speed), &rec.stalls);
         rest_ms = (rest - stop_ns) as f64 * 1e-6;
     }
     if resume_after.is_some() {

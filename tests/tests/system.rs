@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use ipc_types::messages::{CommandMode, PlantMode};
 use scenario::Scenario;
-use tests::faults::{Bounds, at_rest_from, commands, first_stop_after};
+use tests::faults::{Bounds, at_rest_from, check_reaction, commands, first_stop_after};
 use tests::system::{Harness, bins, report, serial, workspace};
 
 fn experiment() -> (std::path::PathBuf, Scenario) {
@@ -40,9 +40,24 @@ fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
     assert_eq!(summary["parked"], true, "{summary}");
     assert!(summary["final_rho_m"].as_f64().unwrap() < 0.05);
     assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "touched the obstacle: {summary}");
-    assert_eq!(summary["deadline_misses"], 0, "{summary}");
+    // The VM pauses for several ms a few times a minute: a miss is allowed only where the stall
+    // probe saw the machine stand still long enough to explain it.
+    assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
+    assert_eq!(summary["frames_skipped_late_unexplained"], 0, "{summary}");
+    assert!(summary["stall_probe"]["wakeups"].as_u64().unwrap() > 10_000, "no stall probe ran: {summary}");
     assert_eq!(summary["overruns"], 0, "{summary}");
-    assert_eq!(summary["rejected_poses"], 0, "{summary}");
+    // A pose is refused only when it waited past its maximum age, which takes a stall of the
+    // machine at least that long (less the frame spacing and a frame of jitter).
+    let daemon = report(&h.dir, "daemon.json");
+    let rejected = summary["rejected_poses"].as_u64().unwrap();
+    let too_old =
+        daemon["rejected_by_reason"][ipc_types::messages::RejectReason::TooOld as usize].as_u64().unwrap();
+    let longest_stall_us = summary["stall_probe"]["worst_latency_us"].as_f64().unwrap();
+    let needed_us = (s.daemon.pose_max_age_ms - 2e3 / s.timing.control_rate_hz) * 1e3;
+    assert!(
+        rejected == 0 || (rejected == too_old && longest_stall_us >= needed_us),
+        "poses rejected without a stall to explain them: {daemon}"
+    );
     assert!(summary["commands_published"].as_u64().unwrap() > 12 * s.timing.control_rate_hz as u64 * 9 / 10);
     for name in ["plant-sim", "daemon", "mocap-bridge"] {
         assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
@@ -73,9 +88,14 @@ fn killing_the_mocap_bridge_stops_the_robot_within_the_pose_deadline() {
         .publish_time_ns;
     let frame_ns = (1e9 / s.timing.control_rate_hz) as u64;
     let bound = (s.daemon.pose_deadline_ms * 1e6) as u64 + frame_ns;
-    let reaction = stop_ns - last_pose.capture_time_ns;
+    let reaction = check_reaction(
+        "STOP after the last pose's capture",
+        last_pose.capture_time_ns,
+        stop_ns,
+        bound,
+        &rec.stalls,
+    );
     println!("STOP {:.3} ms after the last pose's capture (bound {:.3} ms)", ms(reaction), ms(bound));
-    assert!(reaction <= bound, "STOP after {:.3} ms, bound {:.3} ms", ms(reaction), ms(bound));
     assert!(
         rec.commands.iter().all(|(_, c)| c.publish_time_ns <= stop_ns || c.mode != CommandMode::Track as u8),
         "TRACK commands after the pose source died"
@@ -88,7 +108,7 @@ fn killing_the_mocap_bridge_stops_the_robot_within_the_pose_deadline() {
     let rest = at_rest_from(&rec, stop_ns).expect("the plant never came to rest");
     let bound = Bounds::of(&s).braking_ns(speed);
     println!("at rest {:.1} ms after STOP from {speed:.3} (bound {:.1} ms)", ms(rest - stop_ns), ms(bound));
-    assert!(rest - stop_ns <= bound);
+    check_reaction("at rest", stop_ns, rest, bound, &rec.stalls);
 }
 
 /// Killing the daemon mid-run: the plant's watchdog brakes within its timeout (checked at the
@@ -116,12 +136,17 @@ fn killing_the_daemon_trips_the_plant_watchdog_within_its_timeout() {
         .map(|(_, f)| f)
         .find(|f| f.plant_mode == PlantMode::Watchdog as u8)
         .expect("the watchdog never tripped");
-    let silent = tripped.time_ns - tripped.last_command_receive_ns;
+    let silent = check_reaction(
+        "watchdog",
+        tripped.last_command_receive_ns,
+        tripped.time_ns,
+        (s.plant.watchdog_timeout_ms * 1e6) as u64 + 2 * (1e9 / s.plant.rate_hz) as u64,
+        &rec.stalls,
+    );
     let tick_ns = (1e9 / s.plant.rate_hz) as u64;
     let bound = (s.plant.watchdog_timeout_ms * 1e6) as u64 + 2 * tick_ns;
     println!("watchdog braked {:.3} ms after the last command (bound {:.3} ms)", ms(silent), ms(bound));
     assert!(silent >= (s.plant.watchdog_timeout_ms * 1e6) as u64, "tripped early");
-    assert!(silent <= bound, "tripped after {:.3} ms", ms(silent));
 
     let speed = rec
         .truth
@@ -132,5 +157,130 @@ fn killing_the_daemon_trips_the_plant_watchdog_within_its_timeout() {
         .unwrap();
     assert!(speed > 0.05, "the robot was not moving when the daemon died ({speed})");
     let rest = at_rest_from(&rec, tripped.time_ns).expect("the plant never came to rest");
-    assert!(rest - tripped.time_ns <= Bounds::of(&s).braking_ns(speed));
+    check_reaction("at rest", tripped.time_ns, rest, Bounds::of(&s).braking_ns(speed), &rec.stalls);
+}
+
+/// The pids the supervisor reported for its processes ("<name> ready (pid N)").
+fn supervised_pids(out: &str) -> Vec<i32> {
+    out.lines().filter_map(|l| l.split("(pid ").nth(1)?.trim_end_matches(')').parse().ok()).collect()
+}
+
+fn alive(pid: i32) -> bool {
+    // SAFETY: signal 0 only checks that the process exists.
+    unsafe { libc::kill(pid, 0) == 0 }
+}
+
+/// The last command the daemon published, from its `commands.csv`: (mode, stop reason).
+fn last_command(dir: &std::path::Path) -> (String, String) {
+    let text = std::fs::read_to_string(dir.join("commands.csv")).expect("commands.csv");
+    let f: Vec<String> = text.lines().last().unwrap().split(',').map(String::from).collect();
+    (f[2].clone(), f[3].clone())
+}
+
+/// Ctrl-C in a terminal signals the supervisor's whole process group, once or twice in a row:
+/// the processes are still stopped in order (the daemon's last command a STOP on shutdown), the
+/// run is summarised, and nothing is left running or in shared memory.
+#[test]
+fn ctrl_c_to_the_process_group_stops_every_process_with_a_stop() {
+    use std::os::unix::process::CommandExt;
+    let _serial = serial();
+    bins();
+    for presses in [1, 2] {
+        let h = Harness::new(&format!("ctrlc{presses}"));
+        let run_dir = h.dir.join("run");
+        let out_path = h.dir.join("supervise.out");
+        let out = std::fs::File::create(&out_path).unwrap();
+        let mut sup = Command::new(workspace().join("supervise.sh"))
+            .args(["--run-dir", run_dir.to_str().unwrap()])
+            .env(ipc_types::services::NAMESPACE_ENV, &h.namespace)
+            .process_group(0)
+            .stdout(out.try_clone().unwrap())
+            .stderr(out)
+            .spawn()
+            .unwrap();
+        let pgid = sup.id() as i32;
+        let start = std::time::Instant::now();
+        while !std::fs::read_to_string(&out_path).unwrap().contains("all processes ready") {
+            assert!(start.elapsed() < Duration::from_secs(60), "never ready");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        std::thread::sleep(Duration::from_millis(1500)); // driving
+        for _ in 0..presses {
+            // SAFETY: kill(2) on the process group of our own child, as a terminal's Ctrl-C.
+            unsafe { libc::kill(-pgid, libc::SIGINT) };
+            std::thread::sleep(Duration::from_millis(30));
+        }
+        let status = loop {
+            if let Some(s) = sup.try_wait().unwrap() {
+                break s;
+            }
+            assert!(start.elapsed() < Duration::from_secs(90), "the supervisor did not exit");
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let text = std::fs::read_to_string(&out_path).unwrap();
+        println!("{text}");
+        let pids = supervised_pids(&text);
+        assert_eq!(pids.len(), 3, "{text}");
+        assert!(pids.iter().all(|&p| !alive(p)), "{presses} Ctrl-C: processes left running: {pids:?}");
+        assert!(status.success(), "{presses} Ctrl-C: supervise.sh {status:?}");
+        assert_eq!(last_command(&run_dir), ("STOP".into(), "shutdown".into()), "{presses} Ctrl-C");
+        let summary = report(&run_dir, "summary.json");
+        for name in ["plant-sim", "daemon", "mocap-bridge"] {
+            assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
+        }
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+    }
+}
+
+/// The daemon's loop dying (a panic) still sends STOP on its way out: the plant brakes at once
+/// on it, long before its watchdog would.
+#[test]
+fn a_panicking_daemon_sends_stop_on_its_way_out() {
+    let _serial = serial();
+    let (path, s) = experiment();
+    let h = Harness::new("panic");
+    let rec = h.record();
+    let mut sys = h.start_system_with(&path, &[], &["--inject-panic-after-steps", "300"], &[]);
+    let status = sys.daemon.wait(Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(300));
+    let rec = rec.finish();
+    let statuses = sys.stop();
+    assert_eq!(status.code(), Some(101), "the daemon did not panic by itself: {status:?}");
+    assert!(h.log("daemon").contains("FAULT INJECTION: panic"), "{}", h.log("daemon"));
+    assert!(statuses[0].success() && statuses[2].success(), "{statuses:?}");
+    let cmds = commands(&rec);
+    let last = cmds.last().expect("no commands");
+    assert_eq!(last.mode, CommandMode::Stop as u8, "the last command before the panic: {last:?}");
+    let before = &cmds[cmds.len() - 2];
+    assert_eq!(before.mode, CommandMode::Track as u8, "the daemon was not driving when it died");
+    // The plant braked on that STOP, not by its watchdog.
+    let braked = rec
+        .feedback
+        .iter()
+        .map(|(_, f)| f)
+        .find(|f| f.time_ns >= last.publish_time_ns && f.plant_mode != PlantMode::Track as u8)
+        .expect("the plant never braked");
+    assert_eq!(braked.plant_mode, PlantMode::Brake as u8, "{braked:?}");
+    let tick = (1e9 / s.plant.rate_hz) as u64;
+    check_reaction("brake after the exit STOP", last.publish_time_ns, braked.time_ns, 2 * tick, &rec.stalls);
+}
+
+/// A daemon whose telemetry cannot be written (its command log on a full disk) loses its
+/// telemetry thread: it must not drive on unseen, but stop the robot and exit with an error.
+#[test]
+fn a_daemon_that_loses_its_telemetry_stops_and_exits() {
+    let _serial = serial();
+    let (path, _) = experiment();
+    let h = Harness::new("telemetry-dead");
+    std::os::unix::fs::symlink("/dev/full", h.dir.join("commands.csv")).unwrap();
+    let rec = h.record();
+    let mut sys = h.start_system(&path);
+    let status = sys.daemon.wait(Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(300));
+    let rec = rec.finish();
+    sys.stop();
+    assert_eq!(status.code(), Some(1), "the daemon did not exit by itself on an error: {status:?}");
+    assert!(h.log("daemon").contains("telemetry"), "{}", h.log("daemon"));
+    let last = *commands(&rec).last().expect("no commands");
+    assert_eq!(last.mode, CommandMode::Stop as u8, "{last:?}");
 }

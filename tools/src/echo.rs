@@ -21,6 +21,17 @@ pub fn service_of(topic: &str) -> anyhow::Result<&'static str> {
     )
 }
 
+/// How many publishers a topic (short or full name) has now: 1 once its writer is up.
+pub fn publishers(ipc: &Ipc, topic: &str) -> anyhow::Result<usize> {
+    Ok(match service_of(topic)? {
+        MocapPose::TOPIC => ipc.publishers::<MocapPose>()?,
+        TorqueCommand::TOPIC => ipc.publishers::<TorqueCommand>()?,
+        ActuatorFeedback::TOPIC => ipc.publishers::<ActuatorFeedback>()?,
+        PlantState::TOPIC => ipc.publishers::<PlantState>()?,
+        _ => ipc.publishers::<DaemonStatus>()?,
+    })
+}
+
 /// One line per message, for a terminal.
 trait Line {
     fn line(&self) -> String;

@@ -31,7 +31,7 @@ enum Command {
     },
     /// Lists the services and nodes of the namespace.
     List,
-    /// Waits until a topic's service exists (a process is ready when its services exist).
+    /// Waits until a topic has its publisher (a process is ready when its own writer is up).
     WaitReady {
         topic: String,
         #[arg(long, default_value_t = 20.0)]
@@ -50,6 +50,9 @@ enum Command {
     Summary {
         #[arg(long)]
         run_dir: PathBuf,
+        /// The run's scenario (its deadlines decide which misses a stall explains).
+        #[arg(long)]
+        scenario: PathBuf,
         /// `name=status[:restarts]` per process, e.g. `daemon=0 plant-sim=0 mocap-bridge=143:1`.
         #[arg(long = "exit", num_args = 1..)]
         exits: Vec<String>,
@@ -61,12 +64,11 @@ fn main() -> anyhow::Result<()> {
         Command::Echo { topic, count, every } => echo::run(&topic, count, every),
         Command::List => nodes::list(),
         Command::WaitReady { topic, timeout } => {
-            let config = ipc_types::services::config()?;
-            let name = echo::service_of(&topic)?;
+            let ipc = ipc_types::services::Ipc::new(&format!("robot-tool-{}", std::process::id()))?;
             let start = Instant::now();
-            while !ipc_types::services::service_exists(&config, name)? {
+            while echo::publishers(&ipc, &topic)? == 0 {
                 if start.elapsed() > Duration::from_secs_f64(timeout) {
-                    anyhow::bail!("{name} did not appear within {timeout} s");
+                    anyhow::bail!("{topic} has no publisher after {timeout} s");
                 }
                 std::thread::sleep(Duration::from_millis(10));
             }
@@ -83,6 +85,6 @@ fn main() -> anyhow::Result<()> {
             println!("ready_timeout_s {}", s.ready_timeout_s);
             Ok(())
         }
-        Command::Summary { run_dir, exits } => summary::run(&run_dir, &exits),
+        Command::Summary { run_dir, scenario, exits } => summary::run(&run_dir, &scenario, &exits),
     }
 }

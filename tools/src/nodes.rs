@@ -36,12 +36,13 @@ pub fn list() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Fails if anything of the namespace remains.
+/// Fails if anything of the namespace remains; removes the namespace itself otherwise.
 pub fn leftovers() -> anyhow::Result<()> {
     let config = ipc_types::services::config()?;
     let left: Vec<String> = node_lines(&config)?.into_iter().chain(service_lines(&config)?).collect();
     anyhow::ensure!(left.is_empty(), "iceoryx2 resources remain: {}", left.join("; "));
-    println!("no iceoryx2 nodes or services remain");
+    ipc_types::services::remove_namespace_if_empty(&config)?;
+    println!("no iceoryx2 nodes or services remain; namespace removed");
     Ok(())
 }
 

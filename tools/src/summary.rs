@@ -27,17 +27,68 @@ fn exit_entry(spec: &str) -> anyhow::Result<(String, Value)> {
     ))
 }
 
-pub fn run(run_dir: &Path, exits: &[String]) -> anyhow::Result<()> {
+/// The run's deadline misses and skipped frames, each explained or not by a stall the probe saw
+/// (a probe that did not run explains nothing).
+fn against_stalls(run_dir: &Path, scenario: &scenario::Scenario, mocap: &Value) -> anyhow::Result<Value> {
+    let stalls = stall_probe::Report::read(&run_dir.join(stall_probe::REPORT_FILE)).ok();
+    let deadline_ns = (scenario.daemon.pose_deadline_ms * 1e6).round() as u64;
+    let frame_ns = (1e9 / scenario.timing.control_rate_hz) as u64;
+    let (mut explained, mut unexplained) = (0, 0);
+    for m in daemon::telemetry::read_misses(run_dir)? {
+        match &stalls {
+            Some(r) if r.explains_miss(m.since_ns, m.detected_ns, deadline_ns, frame_ns) => {
+                explained += m.periods
+            }
+            _ => unexplained += m.periods,
+        }
+    }
+    let (mut skipped_explained, mut skipped_unexplained) = (0, 0);
+    for w in mocap["late_wakeups"].as_array().into_iter().flatten() {
+        let (due, woke, frames) = (
+            w["due_ns"].as_u64().unwrap_or(0),
+            w["woke_ns"].as_u64().unwrap_or(0),
+            w["frames_skipped"].as_u64().unwrap_or(0),
+        );
+        // A wake-up late by L is explained when the machine stood still for at least half of it.
+        match &stalls {
+            Some(r) if 2 * r.overlap_ns(due, woke) >= woke - due => skipped_explained += frames,
+            _ => skipped_unexplained += frames,
+        }
+    }
+    let probe = stalls.as_ref().map_or(Value::Null, |r| {
+        json!({
+            "wakeups": r.wakeups,
+            "fifo_applied": r.fifo_applied,
+            "latency_p50_us": r.latency_p50_us,
+            "latency_p99_us": r.latency_p99_us,
+            "worst_latency_us": r.worst_latency_us,
+            "stalls_over_threshold": r.stalls.len() as u64 + r.stalls_not_kept,
+            "threshold_us": r.config.threshold_ns / 1000,
+            "stalls": r.stalls,
+        })
+    });
+    Ok(json!({
+        "deadline_misses_explained": explained,
+        "deadline_misses_unexplained": unexplained,
+        "frames_skipped_late_explained": skipped_explained,
+        "frames_skipped_late_unexplained": skipped_unexplained,
+        "stall_probe": probe,
+    }))
+}
+
+pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<()> {
+    let scenario = scenario::Scenario::load(scenario)?;
     let plant = read(run_dir, "plant.json");
     let daemon = read(run_dir, "daemon.json");
     let mocap = read(run_dir, "mocap.json");
+    let explained = against_stalls(run_dir, &scenario, &mocap)?;
     let mut exit_status = serde_json::Map::new();
     for spec in exits {
         let (name, entry) = exit_entry(spec)?;
         exit_status.insert(name, entry);
     }
     let final_rho = plant["final_rho_m"].as_f64();
-    let summary = json!({
+    let mut summary = json!({
         "parked": final_rho.is_some_and(|r| r < 0.05),
         "final_rho_m": final_rho,
         "min_obstacle_clearance_m": plant["min_obstacle_clearance_m"],
@@ -54,7 +105,14 @@ pub fn run(run_dir: &Path, exits: &[String]) -> anyhow::Result<()> {
         "frames_skipped_late": mocap["frames_skipped_late"],
         "exit_status": exit_status,
         "final_pose": { "x": plant["final_x"], "y": plant["final_y"], "theta": plant["final_theta"] },
+        "plant_track_expiries": plant["track_expiries"],
+        "saturated_commands": daemon["saturated_commands"],
+        "feedback_rejected": daemon["feedback_rejected"],
+        "daemon_final_stop_reason": daemon["final_stop_reason"],
     });
+    if let (Some(s), Some(e)) = (summary.as_object_mut(), explained.as_object()) {
+        s.extend(e.clone());
+    }
     std::fs::write(run_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
 
     let f = |v: &Value| v.as_f64().map_or("n/a".to_string(), |x| format!("{x:.4}"));
@@ -67,13 +125,27 @@ pub fn run(run_dir: &Path, exits: &[String]) -> anyhow::Result<()> {
         f(&summary["min_obstacle_clearance_m"])
     );
     println!(
-        "  daemon: {} commands, {} deadline misses, {} stops, {} rejected poses, {} overruns",
+        "  daemon: {} commands, {} deadline misses ({} not explained by a machine stall), {} stops, {} rejected poses, {} overruns",
         n(&summary["commands_published"]),
         n(&summary["deadline_misses"]),
+        n(&summary["deadline_misses_unexplained"]),
         n(&summary["stop_events"]),
         n(&summary["rejected_poses"]),
         n(&summary["overruns"])
     );
+    println!(
+        "  machine: worst wake-up {} us, {} stalls over {} us; bridge skipped {} frames late ({} unexplained)",
+        f(&summary["stall_probe"]["worst_latency_us"]),
+        n(&summary["stall_probe"]["stalls_over_threshold"]),
+        n(&summary["stall_probe"]["threshold_us"]),
+        n(&summary["frames_skipped_late"]),
+        n(&summary["frames_skipped_late_unexplained"])
+    );
+    if summary["daemon_final_stop_reason"] == "stream-untrusted" {
+        println!(
+            "  WARNING: the pose stream reset its numbering and stayed untrusted: the robot stood stopped"
+        );
+    }
     for (name, e) in &exit_status {
         println!("  {name}: {} (restarts {})", e["meaning"].as_str().unwrap_or(""), e["restarts"]);
     }
