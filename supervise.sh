@@ -28,7 +28,8 @@ if [ -n "$duration" ] && ! [[ "$duration" =~ ^[0-9]+([.][0-9]+)?$ ]]; then
   echo "supervise.sh: --duration must be a number of seconds, got '$duration'" >&2; exit 2
 fi
 
-log() { echo "[supervise $(date +%H:%M:%S)] $*"; }
+# A closed stdout (`| tee` killed by the same Ctrl-C) must not stop the stopping.
+log() { echo "[supervise $(date +%H:%M:%S)] $*" 2>/dev/null || true; }
 
 # Only what the run needs (not the benchmarks' dependencies), with cargo's progress shown: the
 # first build takes a few minutes.
@@ -42,12 +43,19 @@ policies=$("$tool" policies --scenario "$scenario")
 policy() { awk -v k="$1" '$1 == k { print $2 }' <<<"$policies"; }
 max_restarts=$(policy max_restarts)
 ready_timeout=$(policy ready_timeout_s)
+probe_priority=$(policy stall_probe_priority)
 
 export ROBOT_IPC_NAMESPACE=${ROBOT_IPC_NAMESPACE:-robot}
+# This run's pairing token: the plant obeys only the daemon started here, the daemon listens
+# only to the bridge and plant started here (ipc-types/src/services.rs).
+ROBOT_PAIRING_TOKEN=$(od -An -N8 -tx8 /dev/urandom | tr -d ' ')
+export ROBOT_PAIRING_TOKEN
 # One supervisor per namespace: a second one would fight the first over its processes.
 lock="${TMPDIR:-/tmp}/robot-supervise-$ROBOT_IPC_NAMESPACE.lock"
+# The lock file is removed at the end; a supervisor that opened it just before is told by the
+# inode check that its lock is on a removed file, and refuses like the second one.
 exec 9>"$lock"
-if ! flock -n 9; then
+if ! flock -n 9 || [ "$(stat -L -c %i /proc/$$/fd/9)" != "$(stat -c %i "$lock" 2>/dev/null)" ]; then
   echo "supervise.sh: another supervisor is running in namespace '$ROBOT_IPC_NAMESPACE' ($lock)" >&2
   exit 2
 fi
@@ -83,14 +91,14 @@ on_signal() {
   if [ "$stopping" = 1 ]; then log "already stopping"; fi
   stopping=1
 }
-trap on_signal INT TERM
+trap on_signal INT TERM HUP
 
 # Starts a process in its own session (a terminal's Ctrl-C reaches only this script, which then
 # stops the processes in order) and waits until its own publisher is up.
 start() {
   local n=$1
   # shellcheck disable=SC2086
-  setsid ${command[$n]} >>"$run_dir/$n.log" 2>&1 &
+  setsid ${command[$n]} >>"$run_dir/$n.log" 2>&1 9>&- &
   pid[$n]=$!
   local waited=0
   until "$tool" wait-ready "${ready_topic[$n]}" --timeout 0.2 2>/dev/null; do
@@ -142,7 +150,7 @@ finish() {
   local rc=$?
   [ "$finished" = 1 ] && return
   finished=1
-  trap '' INT TERM
+  trap '' INT TERM HUP PIPE
   set +e
   for n in mocap-bridge daemon plant-sim; do stop "$n"; done
   stop_pid "$probe_pid"
@@ -160,8 +168,9 @@ trap finish EXIT
 
 # The machine's own stalls, measured beside the run (stalls.json): a deadline miss counts as
 # explained only where the probe saw the machine stand still.
-setsid "$bin/stall-probe" --out "$run_dir/stalls.json" >>"$run_dir/stall-probe.log" 2>&1 &
+setsid "$bin/stall-probe" --out "$run_dir/stalls.json" --fifo-priority "$probe_priority" >>"$run_dir/stall-probe.log" 2>&1 9>&- &
 probe_pid=$!
+log "stall-probe running (pid $probe_pid)"
 
 for n in "${names[@]}"; do
   start "$n" || exit 1

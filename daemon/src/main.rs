@@ -38,10 +38,15 @@ fn main() -> anyhow::Result<()> {
         scenario.daemon.wait_strategy = w;
     }
     let kind: ControllerKind = scenario.daemon.controller.parse().map_err(anyhow::Error::msg)?;
-    let rt = &scenario.daemon.realtime;
-    for refused in ipc_types::process::apply_realtime(rt.sched_fifo_priority, &rt.cpu_affinity, rt.mlockall) {
-        tracing::warn!("real-time setting not applied: {refused}");
-    }
+    // The loop runs on this thread; the telemetry thread goes back to the normal scheduler.
+    let rt = scenario.realtime.for_process(scenario::RtProcess::Daemon);
+    ipc_types::process::apply_realtime(
+        "daemon",
+        rt.fifo_priority,
+        &rt.cpus,
+        rt.mlockall,
+        cli.run_dir.as_deref(),
+    );
     let opts = Options {
         run_dir: cli.run_dir.clone(),
         inject_compute_delay: cli.inject_compute_delay_us.map(Duration::from_micros),

@@ -58,8 +58,9 @@ pub fn run_observed(
     let commands = ipc.sender::<TorqueCommand>().context("is another daemon running?")?;
     // From here on, every way out of this function brakes the robot first.
     let _stop_on_exit = StopOnExit(&commands);
-    let poses = ipc.receiver::<MocapPose>()?;
-    let feedback = ipc.receiver::<ActuatorFeedback>()?;
+    // Paired: only this run's bridge and plant are listened to (ipc_types::services).
+    let poses = ipc.receiver_from::<MocapPose>("mocap-bridge")?;
+    let feedback = ipc.receiver_from::<ActuatorFeedback>("plant-sim")?;
 
     let d = &scenario.daemon;
     let (tx, rx) = crossbeam_channel::bounded(d.telemetry_capacity);
@@ -203,23 +204,25 @@ fn run_loop(
         let now = monotonic_ns();
         if now >= next_status_ns {
             next_status_ns = now + status_period_ns;
-            let s = snapshot(core, published.get(), sink.dropped, now);
+            let s = snapshot(core, ports, published.get(), sink.dropped, now);
             sink.send(Telemetry::Snapshot(s));
         }
         after_cycle(published.get());
     }
     let cmd = core.shutdown(monotonic_ns(), &mut |e| sink.send(e));
     publish(core, cmd, sink)?;
-    let last = snapshot(core, published.get(), sink.dropped, monotonic_ns());
+    let last = snapshot(core, ports, published.get(), sink.dropped, monotonic_ns());
     sink.send(Telemetry::Snapshot(last));
     Ok(last)
 }
 
-fn snapshot(core: &SafetyLoop, published: u64, dropped: u64, at_ns: u64) -> Snapshot {
+fn snapshot(core: &SafetyLoop, ports: &Ports, published: u64, dropped: u64, at_ns: u64) -> Snapshot {
     Snapshot {
         counters: *core.counters(),
         commands_published: published,
         telemetry_dropped: dropped,
+        poses_from_unpaired: ports.poses.refused(),
+        feedback_from_unpaired: ports.feedback.refused(),
         mode: core.mode() as u8,
         stop_reason: core.stop_reason() as u8,
         at_ns,

@@ -73,6 +73,7 @@ pub enum Telemetry {
     Rejected {
         frame: u64,
         reason: RejectReason,
+        capture_ns: u64,
         at_ns: u64,
     },
     FeedbackRejected {
@@ -104,6 +105,9 @@ pub struct Snapshot {
     pub counters: Counters,
     pub commands_published: u64,
     pub telemetry_dropped: u64,
+    /// Samples refused because a publisher other than this run's bridge (or plant) sent them.
+    pub poses_from_unpaired: u64,
+    pub feedback_from_unpaired: u64,
     #[serde(skip)]
     pub mode: u8,
     #[serde(skip)]
@@ -219,10 +223,18 @@ impl SafetyLoop {
                 self.counters.rejected_by_reason[reason as usize] += 1;
                 self.consecutive_rejections += 1;
                 self.valid_run = 0;
-                sink(Telemetry::Rejected { frame: pose.frame, reason, at_ns: received_ns });
+                sink(Telemetry::Rejected {
+                    frame: pose.frame,
+                    reason,
+                    capture_ns: pose.capture_time_ns,
+                    at_ns: received_ns,
+                });
                 if reason == RejectReason::UntrustedStream {
-                    // Not a passing fault: it stays until the source restarts, so say so.
-                    self.enter_stop(StopReason::StreamUntrusted, received_ns, sink);
+                    // Not a passing fault: it stays until the source restarts, so say so (once:
+                    // the STOP is then repeated at its own period).
+                    if self.mode != CommandMode::Stop || self.reason != StopReason::StreamUntrusted {
+                        self.enter_stop(StopReason::StreamUntrusted, received_ns, sink);
+                    }
                 } else if self.consecutive_rejections >= self.p.max_consecutive_rejections {
                     self.enter_stop(StopReason::TooManyRejections, received_ns, sink);
                 }
@@ -230,7 +242,12 @@ impl SafetyLoop {
             Ok(()) => {
                 self.counters.poses_accepted += 1;
                 self.consecutive_rejections = 0;
+                // Taken after the deadline (the loop was held up between its deadline check and
+                // this pose): a miss of its own, like any other.
+                self.miss_deadline(received_ns, sink);
                 self.streaming = true;
+                // From this pose's capture, even if that is already past: a pose that arrives
+                // older than the deadline leaves the robot without a fresh one.
                 self.deadline_ns = pose.capture_time_ns + self.p.pose_deadline_ns;
                 if self.fresh.replace((*pose, received_ns)).is_some() {
                     self.counters.poses_superseded += 1;
@@ -329,16 +346,7 @@ impl SafetyLoop {
     /// Deadlines: a missing pose stops the robot, and STOP is repeated while it lasts. Returns
     /// the STOP to publish now, if any.
     pub fn timers(&mut self, now_ns: u64, sink: &mut impl FnMut(Telemetry)) -> Option<TorqueCommand> {
-        if self.streaming && now_ns >= self.deadline_ns {
-            // Count every deadline period that passed without a valid pose.
-            let periods = (now_ns - self.deadline_ns) / self.p.pose_deadline_ns + 1;
-            self.counters.deadline_misses += periods;
-            let since_ns = self.deadline_ns - self.p.pose_deadline_ns;
-            sink(Telemetry::DeadlineMiss { since_ns, detected_ns: now_ns, periods });
-            self.deadline_ns += periods * self.p.pose_deadline_ns;
-            self.valid_run = 0;
-            self.enter_stop(StopReason::PoseTimeout, now_ns, sink);
-        }
+        self.miss_deadline(now_ns, sink);
         // Feedback going stale stops the robot when it happens, not at the next pose.
         if self.mode != CommandMode::Stop
             && self.feedback.is_some_and(|f| now_ns > self.feedback_deadline_ns(&f))
@@ -352,6 +360,20 @@ impl SafetyLoop {
             return Some(self.stop_command(self.reason, None));
         }
         None
+    }
+
+    /// A missed pose deadline, if `now_ns` is past it: every deadline period that passed without
+    /// a valid pose is counted and recorded, and the robot stops.
+    fn miss_deadline(&mut self, now_ns: u64, sink: &mut impl FnMut(Telemetry)) {
+        if !(self.streaming && now_ns >= self.deadline_ns) {
+            return;
+        }
+        let periods = (now_ns - self.deadline_ns) / self.p.pose_deadline_ns + 1;
+        self.counters.deadline_misses += periods;
+        let since_ns = self.deadline_ns - self.p.pose_deadline_ns;
+        sink(Telemetry::DeadlineMiss { since_ns, detected_ns: now_ns, periods });
+        self.deadline_ns += periods * self.p.pose_deadline_ns;
+        self.enter_stop(StopReason::PoseTimeout, now_ns, sink);
     }
 
     /// Until when the latest feedback counts as fresh.

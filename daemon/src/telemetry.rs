@@ -31,19 +31,68 @@ pub struct MissWindow {
     pub periods: u64,
 }
 
-/// The missed deadlines a daemon recorded in `run_dir` (none if it wrote no file).
-pub fn read_misses(run_dir: &std::path::Path) -> anyhow::Result<Vec<MissWindow>> {
-    let Ok(text) = std::fs::read_to_string(run_dir.join(MISSES_FILE)) else { return Ok(Vec::new()) };
+/// `rejections.csv`: every rejected pose, to be set against the machine's stalls.
+pub const REJECTIONS_FILE: &str = "rejections.csv";
+const REJECTIONS_HEADER: &str = "frame,reason,capture_ns,at_ns";
+
+/// One row of [`REJECTIONS_FILE`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Rejection {
+    pub frame: u64,
+    pub reason: String,
+    pub capture_ns: u64,
+    pub at_ns: u64,
+}
+
+/// The rows of a CSV file the telemetry thread wrote in `run_dir` (none if it wrote no file),
+/// each split into its fields.
+fn read_rows(run_dir: &std::path::Path, file: &str, fields: usize) -> anyhow::Result<Vec<Vec<String>>> {
+    let path = run_dir.join(file);
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Vec::new()) };
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
-        let f: Vec<u64> =
-            line.split(',').map(str::parse).collect::<Result<_, _>>().map_err(|e| {
-                anyhow::anyhow!("{}: line {}: {e}", run_dir.join(MISSES_FILE).display(), i + 1)
-            })?;
-        anyhow::ensure!(f.len() == 3, "{}: line {}: expected 3 fields", MISSES_FILE, i + 1);
-        out.push(MissWindow { since_ns: f[0], detected_ns: f[1], periods: f[2] });
+        let f: Vec<String> = line.split(',').map(String::from).collect();
+        anyhow::ensure!(f.len() == fields, "{}: line {}: expected {fields} fields", path.display(), i + 1);
+        out.push(f);
     }
     Ok(out)
+}
+
+fn number(f: &str) -> anyhow::Result<u64> {
+    f.parse().map_err(|e| anyhow::anyhow!("`{f}`: {e}"))
+}
+
+/// The missed deadlines a daemon recorded in `run_dir`.
+pub fn read_misses(run_dir: &std::path::Path) -> anyhow::Result<Vec<MissWindow>> {
+    read_rows(run_dir, MISSES_FILE, 3)?
+        .iter()
+        .map(|f| {
+            Ok(MissWindow { since_ns: number(&f[0])?, detected_ns: number(&f[1])?, periods: number(&f[2])? })
+        })
+        .collect()
+}
+
+/// The rejected poses a daemon recorded in `run_dir`.
+pub fn read_rejections(run_dir: &std::path::Path) -> anyhow::Result<Vec<Rejection>> {
+    read_rows(run_dir, REJECTIONS_FILE, 4)?
+        .iter()
+        .map(|f| {
+            Ok(Rejection {
+                frame: number(&f[0])?,
+                reason: f[1].clone(),
+                capture_ns: number(&f[2])?,
+                at_ns: number(&f[3])?,
+            })
+        })
+        .collect()
+}
+
+/// A CSV file in `run_dir` with its header line written.
+fn csv_file(run_dir: &Option<PathBuf>, file: &str, header: &str) -> std::io::Result<Option<BufWriter<File>>> {
+    let Some(dir) = run_dir else { return Ok(None) };
+    let mut w = BufWriter::new(File::create(dir.join(file))?);
+    writeln!(w, "{header}")?;
+    Ok(Some(w))
 }
 
 fn mode_name(m: u8) -> &'static str {
@@ -60,27 +109,16 @@ pub fn spawn(
 }
 
 fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duration) -> anyhow::Result<()> {
+    ipc_types::process::normal_scheduling();
     // Ports cannot move between threads: this thread has its own node for the status.
     let ipc = Ipc::new("daemon-telemetry")?;
     let status = ipc.sender::<DaemonStatus>()?;
-    let mut csv = match &run_dir {
-        Some(dir) => {
-            let mut w = BufWriter::new(File::create(dir.join("commands.csv"))?);
-            writeln!(w, "{CSV_HEADER}")?;
-            Some(w)
-        }
-        None => None,
-    };
-    let mut misses = match &run_dir {
-        Some(dir) => {
-            let mut w = BufWriter::new(File::create(dir.join(MISSES_FILE))?);
-            writeln!(w, "{MISSES_HEADER}")?;
-            Some(w)
-        }
-        None => None,
-    };
+    let mut csv = csv_file(&run_dir, "commands.csv", CSV_HEADER)?;
+    let mut misses = csv_file(&run_dir, MISSES_FILE, MISSES_HEADER)?;
+    let mut rejections = csv_file(&run_dir, REJECTIONS_FILE, REJECTIONS_HEADER)?;
     let mut compute_ns: Vec<u64> = Vec::with_capacity(4096);
     let mut seq = 0;
+    let mut unpaired_logged = 0;
     loop {
         match rx.recv_timeout(status_period) {
             Ok(Telemetry::Command(c)) => {
@@ -89,8 +127,11 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                     write_row(w, &c)?;
                 }
             }
-            Ok(Telemetry::Rejected { frame, reason, at_ns }) => {
+            Ok(Telemetry::Rejected { frame, reason, capture_ns, at_ns }) => {
                 tracing::warn!(frame, reason = reason.name(), at_ns, "pose rejected");
+                if let Some(w) = rejections.as_mut() {
+                    writeln!(w, "{frame},{},{capture_ns},{at_ns}", reason.name())?;
+                }
             }
             Ok(Telemetry::FeedbackRejected { seq, why, at_ns }) => {
                 tracing::warn!(seq, why, at_ns, "wheel feedback rejected");
@@ -115,6 +156,15 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                 }
             }
             Ok(Telemetry::Snapshot(s)) => {
+                let unpaired = s.poses_from_unpaired + s.feedback_from_unpaired;
+                if unpaired > unpaired_logged {
+                    tracing::warn!(
+                        poses = s.poses_from_unpaired,
+                        feedback = s.feedback_from_unpaired,
+                        "samples from a publisher that is not this run's bridge or plant refused"
+                    );
+                    unpaired_logged = unpaired;
+                }
                 seq += 1;
                 status.send(&status_message(&s, seq, &mut compute_ns))?;
             }
@@ -122,7 +172,7 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
             Err(RecvTimeoutError::Disconnected) => break,
         }
     }
-    for mut w in [csv, misses].into_iter().flatten() {
+    for mut w in [csv, misses, rejections].into_iter().flatten() {
         w.flush()?;
     }
     Ok(())

@@ -17,7 +17,9 @@ impl Process {
     pub fn start() -> Self {
         let log = init_logging();
         precise_timers();
-        Self { shutdown: shutdown_flag(), _log: log }
+        let shutdown = shutdown_flag();
+        stop_with_parent();
+        Self { shutdown, _log: log }
     }
 
     pub fn shutdown_requested(&self) -> bool {
@@ -48,6 +50,20 @@ fn shutdown_flag() -> Arc<AtomicBool> {
     flag
 }
 
+/// SIGTERM when the process that started this one dies (a supervisor killed with SIGKILL runs
+/// no trap): the process then stops cleanly, the daemon sending STOP first, instead of running on
+/// unsupervised. Already orphaned at start (the parent died before this call): stop at once.
+fn stop_with_parent() {
+    // SAFETY: plain prctl and getppid.
+    unsafe {
+        let parent = libc::getppid();
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong);
+        if libc::getppid() != parent {
+            libc::raise(libc::SIGTERM);
+        }
+    }
+}
+
 /// Timer slack of 1 ns for this process: by default Linux may delay a timed wake-up by up to
 /// 50 us to batch timers, which the 330 Hz and 1 kHz deadlines would see as jitter.
 fn precise_timers() {
@@ -55,13 +71,37 @@ fn precise_timers() {
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
 }
 
-/// Optional real-time settings: SCHED_FIFO priority (0: off), CPU affinity (empty: off),
-/// mlockall. Each that is refused (not permitted, no such CPU) is reported and skipped, not
-/// fatal: the system runs without it.
-pub fn apply_realtime(sched_fifo_priority: u8, cpus: &[usize], lock_memory: bool) -> Vec<String> {
-    let mut refused = Vec::new();
+/// What a process asked of the scheduler and what it got, as written to the run directory
+/// (`realtime-<process>.json`) and logged.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RealtimeReport {
+    pub applied: Vec<String>,
+    pub refused: Vec<String>,
+}
+
+impl RealtimeReport {
+    fn json(&self) -> String {
+        let list = |v: &[String]| v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(", ");
+        format!("{{ \"applied\": [{}], \"refused\": [{}] }}\n", list(&self.applied), list(&self.refused))
+    }
+}
+
+/// Applies real-time settings to the calling thread (SCHED_FIFO priority, 0: none; CPU
+/// affinity, empty: none) and `mlockall` to the process. Threads the caller creates afterwards
+/// inherit the policy, so helper threads call [`normal_scheduling`] first. Each setting that is
+/// refused (not permitted, no such CPU) is logged and reported, not fatal: the system runs
+/// without it. With `run_dir`, the report goes to `realtime-<process>.json` there.
+pub fn apply_realtime(
+    process: &str,
+    sched_fifo_priority: u8,
+    cpus: &[usize],
+    lock_memory: bool,
+    run_dir: Option<&std::path::Path>,
+) -> RealtimeReport {
+    let mut r = RealtimeReport::default();
     if !cpus.is_empty() {
-        // SAFETY: cpu_set_t is plain data, initialised by CPU_ZERO/CPU_SET before use.
+        // SAFETY: cpu_set_t is plain data, initialised by CPU_ZERO/CPU_SET before use; the
+        // scenario keeps CPU numbers below CPU_SETSIZE.
         let rc = unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
             libc::CPU_ZERO(&mut set);
@@ -70,26 +110,49 @@ pub fn apply_realtime(sched_fifo_priority: u8, cpus: &[usize], lock_memory: bool
             }
             libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
         };
-        if rc != 0 {
-            refused.push(format!("cpu_affinity {cpus:?}: {}", std::io::Error::last_os_error()));
+        match rc {
+            0 => r.applied.push(format!("cpu_affinity {cpus:?}")),
+            _ => r.refused.push(format!("cpu_affinity {cpus:?}: {}", std::io::Error::last_os_error())),
         }
     }
     if sched_fifo_priority > 0 {
         let param = libc::sched_param { sched_priority: sched_fifo_priority as i32 };
-        // SAFETY: valid pointer to an initialised sched_param.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-            refused.push(format!(
-                "sched_fifo_priority {sched_fifo_priority}: {} (needs CAP_SYS_NICE or an rtprio limit)",
+        // SAFETY: valid pointer to an initialised sched_param; pid 0 is the calling thread.
+        match unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } {
+            0 => r.applied.push(format!("SCHED_FIFO {sched_fifo_priority}")),
+            _ => r.refused.push(format!(
+                "SCHED_FIFO {sched_fifo_priority}: {} (needs root, CAP_SYS_NICE or an rtprio limit)",
                 std::io::Error::last_os_error()
-            ));
+            )),
         }
     }
-    // SAFETY: plain syscall.
-    if lock_memory && unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
-        refused.push(format!(
-            "mlockall: {} (needs CAP_IPC_LOCK or a memlock limit)",
-            std::io::Error::last_os_error()
-        ));
+    if lock_memory {
+        // SAFETY: plain syscall.
+        match unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } {
+            0 => r.applied.push("mlockall".into()),
+            _ => r.refused.push(format!(
+                "mlockall: {} (needs root, CAP_IPC_LOCK or a memlock limit)",
+                std::io::Error::last_os_error()
+            )),
+        }
     }
-    refused
+    for refused in &r.refused {
+        tracing::warn!("real-time setting not applied: {refused}");
+    }
+    tracing::info!(applied = ?r.applied, "real-time profile");
+    if let Some(dir) = run_dir {
+        let path = dir.join(format!("realtime-{process}.json"));
+        if let Err(e) = std::fs::write(&path, r.json()) {
+            tracing::warn!("writing {}: {e}", path.display());
+        }
+    }
+    r
+}
+
+/// Puts the calling thread back on the normal scheduler: a helper thread (telemetry) of a
+/// process whose real-time thread runs SCHED_FIFO must not compete with it.
+pub fn normal_scheduling() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: valid pointer; pid 0 is the calling thread. Failing leaves the inherited policy.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
 }

@@ -13,9 +13,18 @@
 //!   and status (a late subscriber gets the current value at once).
 //! - Each data topic has an event service `<topic>/event`; the publisher notifies after every
 //!   send so receivers block on the listener ([`Receiver::wait_until`]) instead of polling.
+//! - Pairing: every publisher is named `<node>-<token>`, the token being one run's
+//!   [`PAIRING_ENV`] (the supervisor draws it at random). The safety-relevant receivers
+//!   ([`Ipc::receiver_from`]: the plant's commands, the daemon's poses and feedback) take samples
+//!   only from the publisher so named, so a stray process that grabs a free publisher slot (before
+//!   start-up, or after the daemon died) is refused and counted, never acted on. The trust
+//!   boundary is the Unix user: a process of the same user can read the token from the
+//!   environment of ours, and iceoryx2's shared memory is the user's to write.
 
+use std::cell::Cell;
 use std::marker::PhantomData;
 
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -28,6 +37,8 @@ use crate::messages::Message;
 /// that separate systems on one host (a test next to a demo) never see each other.
 pub const NAMESPACE_ENV: &str = "ROBOT_IPC_NAMESPACE";
 pub const DEFAULT_NAMESPACE: &str = "robot";
+/// Environment variable with the pairing token of one run of the system (empty if unset).
+pub const PAIRING_ENV: &str = "ROBOT_PAIRING_TOKEN";
 
 /// A failure to set up communication, with what was being done.
 #[derive(Debug, thiserror::Error)]
@@ -85,28 +96,40 @@ pub fn config_for(namespace: &str) -> Result<Config, IpcError> {
 pub struct Ipc {
     node: Node<ipc::Service>,
     config: Config,
+    name: String,
+    token: String,
+}
+
+/// The name of the publishers of node `node` in the run paired by `token`.
+fn writer_name(node: &str, token: &str) -> String {
+    format!("{node}-{token}")
 }
 
 impl Ipc {
     /// Creates the node. Signal handling is left to the process (ctrlc), so iceoryx2 installs no
     /// handlers of its own. Creating a node also removes what dead nodes left behind.
     pub fn new(node_name: &str) -> Result<Self, IpcError> {
-        Self::with_config(node_name, config()?)
+        Self::with_config(node_name, config()?, std::env::var(PAIRING_ENV).unwrap_or_default())
     }
 
     /// A node in a given namespace, whatever the environment says (test harnesses).
     pub fn in_namespace(node_name: &str, namespace: &str) -> Result<Self, IpcError> {
-        Self::with_config(node_name, config_for(namespace)?)
+        Self::with_config(node_name, config_for(namespace)?, std::env::var(PAIRING_ENV).unwrap_or_default())
     }
 
-    fn with_config(node_name: &str, config: Config) -> Result<Self, IpcError> {
+    /// A node in a given namespace, paired by `token` (test harnesses standing in for a process).
+    pub fn paired(node_name: &str, namespace: &str, token: &str) -> Result<Self, IpcError> {
+        Self::with_config(node_name, config_for(namespace)?, token.to_string())
+    }
+
+    fn with_config(node_name: &str, config: Config, token: String) -> Result<Self, IpcError> {
         let node = NodeBuilder::new()
             .name(&NodeName::new(node_name).map_err(|e| fail(format!("node name {node_name}"))(&e))?)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| fail(format!("creating iceoryx2 node {node_name}"))(&e))?;
-        Ok(Self { node, config })
+        Ok(Self { node, config, name: node_name.to_string(), token })
     }
 
     pub fn node(&self) -> &Node<ipc::Service> {
@@ -170,9 +193,12 @@ impl Ipc {
 
     /// The one writer of topic `T`. Fails while another process holds it.
     pub fn sender<T: Message>(&self) -> Result<Sender<T>, IpcError> {
+        let name = writer_name(&self.name, &self.token);
+        let port_name = PortName::new(&name).map_err(|e| fail(format!("publisher name {name}"))(&e))?;
         let publisher = self
             .data_service::<T>()?
             .publisher_builder()
+            .name(&port_name)
             .create()
             .map_err(|e| fail(format!("publishing on {} (is another writer running?)", T::TOPIC))(&e))?;
         let notifier = self
@@ -183,10 +209,21 @@ impl Ipc {
         Ok(Sender { publisher, notifier })
     }
 
-    /// A reader of topic `T`, with the listener to wait on.
+    /// A reader of topic `T` from any publisher (tools, recorders), with the listener to wait on.
     pub fn receiver<T: Message>(&self) -> Result<Receiver<T>, IpcError> {
-        let subscriber = self
-            .data_service::<T>()?
+        self.receiver_with::<T>(None)
+    }
+
+    /// A reader of topic `T` that takes samples only from node `writer` of this run (the
+    /// publisher named `<writer>-<token>`); samples of any other publisher are dropped and
+    /// counted ([`Receiver::refused`]).
+    pub fn receiver_from<T: Message>(&self, writer: &str) -> Result<Receiver<T>, IpcError> {
+        self.receiver_with::<T>(Some(writer_name(writer, &self.token)))
+    }
+
+    fn receiver_with<T: Message>(&self, writer: Option<String>) -> Result<Receiver<T>, IpcError> {
+        let service = self.data_service::<T>()?;
+        let subscriber = service
             .subscriber_builder()
             .create()
             .map_err(|e| fail(format!("subscribing to {}", T::TOPIC))(&e))?;
@@ -195,7 +232,14 @@ impl Ipc {
             .listener_builder()
             .create()
             .map_err(|e| fail(format!("listening on {}", T::TOPIC))(&e))?;
-        Ok(Receiver { subscriber, listener, _t: PhantomData })
+        let pairing = writer.map(|expected| Pairing {
+            expected,
+            service,
+            trusted: Cell::new(None),
+            distrusted: Cell::new(None),
+            refused: Cell::new(0),
+        });
+        Ok(Receiver { subscriber, listener, pairing, _t: PhantomData })
     }
 }
 
@@ -229,7 +273,44 @@ impl<T: Message> Sender<T> {
 pub struct Receiver<T: Message> {
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Listener<ipc::Service>,
+    pairing: Option<Pairing<T>>,
     _t: PhantomData<T>,
+}
+
+/// Which publisher a paired receiver takes samples from. The publisher's name is looked up once
+/// per new publisher id (the last trusted and the last refused are remembered), so the steady
+/// state is one comparison per sample.
+struct Pairing<T: Message> {
+    expected: String,
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    trusted: Cell<Option<UniquePublisherId>>,
+    distrusted: Cell<Option<UniquePublisherId>>,
+    refused: Cell<u64>,
+}
+
+impl<T: Message> Pairing<T> {
+    fn admits(&self, id: UniquePublisherId) -> bool {
+        if self.trusted.get() == Some(id) {
+            return true;
+        }
+        if self.distrusted.get() == Some(id) {
+            return false;
+        }
+        let mut named_right = false;
+        self.service.dynamic_config().list_publishers(|d| {
+            if d.publisher_id == id {
+                named_right = d.publisher_name.as_str() == self.expected;
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        if named_right {
+            self.trusted.set(Some(id))
+        } else {
+            self.distrusted.set(Some(id))
+        }
+        named_right
+    }
 }
 
 impl<T: Message> Receiver<T> {
@@ -242,13 +323,29 @@ impl<T: Message> Receiver<T> {
         let _ = self.listener.try_wait(|_| {});
     }
 
-    /// The next sample, if any.
+    /// The next sample, if any; a paired receiver skips (and counts) samples of any publisher
+    /// but its paired one.
     pub fn receive(&self) -> Result<Option<T>, IpcError> {
-        match self.subscriber.receive() {
-            Ok(Some(sample)) => Ok(Some(*sample.payload())),
-            Ok(None) => Ok(None),
-            Err(e) => Err(fail(format!("receiving on {}", T::TOPIC))(&e)),
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    if let Some(p) = &self.pairing
+                        && !p.admits(sample.header().publisher_id())
+                    {
+                        p.refused.set(p.refused.get() + 1);
+                        continue;
+                    }
+                    return Ok(Some(*sample.payload()));
+                }
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(fail(format!("receiving on {}", T::TOPIC))(&e)),
+            }
         }
+    }
+
+    /// Samples refused because another publisher than the paired one sent them.
+    pub fn refused(&self) -> u64 {
+        self.pairing.as_ref().map_or(0, |p| p.refused.get())
     }
 
     /// Whether a sample is waiting (for busy-polling without taking it).

@@ -34,7 +34,7 @@ fn main() -> anyhow::Result<()> {
     let poses = ipc.sender()?;
     let m = &scenario.mocap;
     let mut source = match m.source {
-        MocapSource::Sim => SimSource::new(ipc.receiver::<PlantState>()?, m),
+        MocapSource::Sim => SimSource::new(ipc.receiver_from::<PlantState>("plant-sim")?, m),
     };
     let pacing = Pacing {
         rate_hz: scenario.timing.control_rate_hz,
@@ -49,6 +49,14 @@ fn main() -> anyhow::Result<()> {
             "FAULT INJECTION: the pose stream follows the scenario's fault schedule"
         );
     }
+    let rt = scenario.realtime.for_process(scenario::RtProcess::MocapBridge);
+    ipc_types::process::apply_realtime(
+        "mocap-bridge",
+        rt.fifo_priority,
+        &rt.cpus,
+        rt.mlockall,
+        cli.run_dir.as_deref(),
+    );
     let (summary, touched) = bridge::run(&mut source, &poses, &pacing, &scenario.faults, &process.shutdown)?;
     tracing::info!(?summary, "mocap bridge stopped");
     if let Some(dir) = &cli.run_dir {

@@ -92,6 +92,14 @@ fn main() -> anyhow::Result<()> {
                  which have a torque limit; set a finite one",
                 scenario.display()
             );
+            let rt = s.realtime.for_process(scenario::RtProcess::Plant);
+            ipc_types::process::apply_realtime(
+                "plant-sim",
+                rt.fifo_priority,
+                &rt.cpus,
+                rt.mlockall,
+                run_dir.as_deref(),
+            );
             let summary =
                 plant_sim::realtime::run(&s, run_dir.as_ref(), record_arrivals.as_ref(), &process.shutdown)?;
             tracing::info!(?summary, "plant stopped");

@@ -30,13 +30,14 @@ impl Drive {
     pub const IDLE: Drive =
         Drive { mode: PlantMode::Idle, torques: Torques { left: 0.0, right: 0.0 }, valid_until_ns: 0 };
 
-    /// What an accepted command asks for.
-    pub fn of(mode: CommandMode, cmd: &TorqueCommand) -> Self {
+    /// What an accepted command asks for. A TRACK is valid until its own `valid_until_ns`, and
+    /// never longer than `max_age_ns` after it was published, whatever it claims.
+    pub fn of(mode: CommandMode, cmd: &TorqueCommand, max_age_ns: u64) -> Self {
         match mode {
             CommandMode::Track => Drive {
                 mode: PlantMode::Track,
                 torques: Torques { left: cmd.tau_l, right: cmd.tau_r },
-                valid_until_ns: cmd.valid_until_ns,
+                valid_until_ns: cmd.valid_until_ns.min(cmd.publish_time_ns.saturating_add(max_age_ns)),
             },
             CommandMode::Stop | CommandMode::Hold => Drive { mode: PlantMode::Brake, ..Self::IDLE },
         }
@@ -126,6 +127,8 @@ pub struct PlantSummary {
     pub min_obstacle_clearance_m: f64,
     pub commands_accepted: u64,
     pub commands_rejected: u64,
+    /// Commands refused because a publisher other than this run's daemon sent them.
+    pub commands_from_unpaired: u64,
     pub watchdog_trips: u64,
     /// TRACK commands that ran out of validity while applied (no newer command in time).
     pub track_expiries: u64,
@@ -155,7 +158,8 @@ pub fn run(
     let ipc = Ipc::new("plant-sim")?;
     let truth = ipc.sender::<PlantState>()?;
     let feedback = ipc.sender::<ActuatorFeedback>()?;
-    let commands = ipc.receiver::<TorqueCommand>()?;
+    // Paired: only this run's daemon is obeyed (ipc_types::services).
+    let commands = ipc.receiver_from::<TorqueCommand>("daemon")?;
     let p = &scenario.plant;
     let plant = Plant::new(scenario);
     let check =
@@ -197,6 +201,7 @@ pub fn run(
         min_obstacle_clearance_m: f64::INFINITY,
         commands_accepted: 0,
         commands_rejected: 0,
+        commands_from_unpaired: 0,
         watchdog_trips: 0,
         track_expiries: 0,
         feedback_fault_windows_ns: feedback_faults.iter().map(|&(a, b, _)| (a, b)).collect(),
@@ -212,6 +217,22 @@ pub fn run(
     let mut k: u64 = 1;
     tracing::info!(rate_hz = p.rate_hz, watchdog_ms = p.watchdog_timeout_ms, "plant running");
 
+    // Integrates up to `$to` with the torques in force, switching a TRACK that expires on the
+    // way to braking at its expiry instant (a process held up must not apply it past that).
+    macro_rules! advance_to {
+        ($to:expr) => {{
+            let to: u64 = $to;
+            if drive.mode == PlantMode::Track && drive.valid_until_ns < to {
+                let until = drive.valid_until_ns.max(state_ns);
+                state = plant.advance(&state, applied, (until - state_ns) as f64 * 1e-9, max_substep);
+                state_ns = until;
+                drive = expire(drive, until + 1, &mut summary);
+                applied = plant.applied(drive_torques(&drive, &state, &brake_now));
+            }
+            state = plant.advance(&state, applied, to.saturating_sub(state_ns) as f64 * 1e-9, max_substep);
+            state_ns = state_ns.max(to);
+        }};
+    }
     while !shutdown.load(Ordering::Relaxed) {
         let tick_at = start_ns + k * tick_ns;
         commands.wait_until(tick_at)?;
@@ -219,12 +240,15 @@ pub fn run(
         while let Some(cmd) = commands.receive()? {
             let arrival = monotonic_ns();
             // Up to the arrival with the old torque, then switch.
-            state = plant.advance(&state, applied, (arrival - state_ns) as f64 * 1e-9, max_substep);
-            state_ns = arrival;
+            advance_to!(arrival);
             match check.check(&cmd, last_accepted_publish_ns, arrival) {
                 Ok(mode) => {
                     summary.commands_accepted += 1;
-                    last_accepted_publish_ns = last_accepted_publish_ns.max(cmd.publish_time_ns);
+                    // Only a TRACK orders the TRACKs after it: a STOP is accepted whatever its
+                    // stamp, so a bad one must not make every later TRACK look out of order.
+                    if mode == CommandMode::Track {
+                        last_accepted_publish_ns = cmd.publish_time_ns;
+                    }
                     last_accepted_arrival_ns = arrival;
                     last_command_seq = cmd.seq;
                     if arrival_log.len() < arrival_log.capacity() {
@@ -233,7 +257,7 @@ pub fn run(
                     if drive.mode == PlantMode::Watchdog {
                         tracing::warn!("valid commands again: watchdog released");
                     }
-                    drive = Drive::of(mode, &cmd);
+                    drive = Drive::of(mode, &cmd, check.max_age_ns);
                 }
                 Err(refusal) => {
                     summary.commands_rejected += 1;
@@ -244,6 +268,13 @@ pub fn run(
             applied = plant.applied(drive_torques(&drive, &state, &brake_now));
         }
 
+        if commands.refused() > summary.commands_from_unpaired {
+            summary.commands_from_unpaired = commands.refused();
+            tracing::warn!(
+                refused = summary.commands_from_unpaired,
+                "command from a publisher that is not this run's daemon refused"
+            );
+        }
         let now = monotonic_ns();
         if now < tick_at {
             continue;
@@ -256,8 +287,7 @@ pub fn run(
             k = (now - start_ns) / tick_ns;
         }
         let at = start_ns + k * tick_ns;
-        state = plant.advance(&state, applied, at.saturating_sub(state_ns) as f64 * 1e-9, max_substep);
-        state_ns = state_ns.max(at);
+        advance_to!(at);
         k += 1;
         summary.ticks += 1;
 
@@ -336,8 +366,6 @@ pub fn run(
 }
 
 /// `drive` at `now_ns`, counting and logging a TRACK that has just run out of validity.
-/// Checked on every command arrival and every tick, so a torque outlives its validity by at most
-/// one tick.
 fn expire(drive: Drive, now_ns: u64, summary: &mut PlantSummary) -> Drive {
     let in_force = drive.at(now_ns);
     if in_force != drive {
@@ -397,7 +425,7 @@ mod tests {
     #[test]
     fn a_track_expires_while_applied() {
         let c = cmd(0, 0.1, NOW);
-        let d = Drive::of(CommandMode::Track, &c);
+        let d = Drive::of(CommandMode::Track, &c, u64::MAX);
         assert_eq!(d.at(c.valid_until_ns), d, "still valid at its last instant");
         let after = d.at(c.valid_until_ns + 1);
         assert_eq!(after.mode, PlantMode::Expired);
@@ -406,7 +434,13 @@ mod tests {
             -1.0
         );
         // Braking never expires.
-        let stop = Drive::of(CommandMode::Stop, &c);
+        let stop = Drive::of(CommandMode::Stop, &c, u64::MAX);
+        // A validity claimed past the plant's maximum age is cut to it.
+        let forever = TorqueCommand { valid_until_ns: u64::MAX, ..c };
+        assert_eq!(
+            Drive::of(CommandMode::Track, &forever, 20_000_000).valid_until_ns,
+            c.publish_time_ns + 20_000_000
+        );
         assert_eq!(stop.at(u64::MAX), stop);
     }
 

@@ -46,6 +46,8 @@ pub struct Scenario {
     pub mocap: Mocap,
     #[serde(default)]
     pub supervisor: Supervisor,
+    #[serde(default)]
+    pub realtime: Realtime,
     /// Fault injection schedule (empty in production).
     #[serde(default)]
     pub faults: Vec<Fault>,
@@ -99,6 +101,7 @@ impl Scenario {
         self.daemon.validate("daemon")?;
         self.mocap.validate("mocap")?;
         self.supervisor.validate("supervisor")?;
+        self.realtime.validate("realtime")?;
         for (i, fault) in self.faults.iter().enumerate() {
             fault.validate(&format!("faults[{i}]"))?;
         }
@@ -131,6 +134,15 @@ impl Scenario {
                 format!(
                     "must exceed a frame ({frame_ms:.3} ms) plus mocap.latency_ms ({}), got {}",
                     self.mocap.latency_ms, d.pose_deadline_ms
+                ),
+            );
+        }
+        if d.pose_max_age_ms <= frame_ms + self.mocap.latency_ms {
+            return fail(
+                "daemon.pose_max_age_ms",
+                format!(
+                    "must exceed a frame ({frame_ms:.3} ms) plus mocap.latency_ms ({}): every pose would be too old, got {}",
+                    self.mocap.latency_ms, d.pose_max_age_ms
                 ),
             );
         }

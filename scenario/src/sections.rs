@@ -308,27 +308,99 @@ impl std::str::FromStr for WaitStrategy {
     }
 }
 
-/// Optional real-time settings of a process; all off by default.
-#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+/// The processes of the system, as the real-time profile names them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RtProcess {
+    MocapBridge,
+    Daemon,
+    Plant,
+    StallProbe,
+}
+
+/// The real-time profile, applied by each process to its real-time thread only (telemetry and
+/// logging threads keep the normal scheduler) where the machine permits it (root, or
+/// CAP_SYS_NICE and CAP_IPC_LOCK); what is refused is reported, never fatal. On by default.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Realtime {
-    /// SCHED_FIFO priority 1-99 of the real-time thread; 0 leaves the default scheduler.
-    pub sched_fifo_priority: u8,
-    /// CPUs the process may run on; empty leaves the default.
-    pub cpu_affinity: Vec<usize>,
-    /// Lock all pages in memory (no page faults in the loop).
+    /// Apply the profile at all.
+    pub enabled: bool,
+    /// SCHED_FIFO priorities (1-99; 0 leaves that process on the normal scheduler). The pose
+    /// source runs above the daemon, which runs above the plant: a late pose delays everything.
+    pub mocap_bridge_priority: u8,
+    pub daemon_priority: u8,
+    pub plant_priority: u8,
+    /// The stall probe sits above them all, so the stalls it sees are only what no thread of
+    /// the system could have avoided (a paused machine, the kernel).
+    pub stall_probe_priority: u8,
+    /// Lock every page of each process in memory (no page faults in the loops).
+    pub mlockall: bool,
+    /// CPUs per process (empty: any).
+    pub mocap_bridge_cpus: Vec<usize>,
+    pub daemon_cpus: Vec<usize>,
+    pub plant_cpus: Vec<usize>,
+}
+
+impl Default for Realtime {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            mocap_bridge_priority: 80,
+            daemon_priority: 70,
+            plant_priority: 60,
+            stall_probe_priority: 90,
+            mlockall: true,
+            mocap_bridge_cpus: Vec::new(),
+            daemon_cpus: Vec::new(),
+            plant_cpus: Vec::new(),
+        }
+    }
+}
+
+/// What one process asks of the scheduler.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RtSettings {
+    pub fifo_priority: u8,
+    pub cpus: Vec<usize>,
     pub mlockall: bool,
 }
 
 impl Realtime {
+    /// The settings of `process` (nothing when the profile is off).
+    pub fn for_process(&self, process: RtProcess) -> RtSettings {
+        if !self.enabled {
+            return RtSettings::default();
+        }
+        let (fifo_priority, cpus) = match process {
+            RtProcess::MocapBridge => (self.mocap_bridge_priority, self.mocap_bridge_cpus.clone()),
+            RtProcess::Daemon => (self.daemon_priority, self.daemon_cpus.clone()),
+            RtProcess::Plant => (self.plant_priority, self.plant_cpus.clone()),
+            RtProcess::StallProbe => (self.stall_probe_priority, Vec::new()),
+        };
+        let mlockall = self.mlockall && process != RtProcess::StallProbe;
+        RtSettings { fifo_priority, cpus, mlockall }
+    }
+
     pub(crate) fn validate(&self, s: &str) -> Check {
-        require(self.sched_fifo_priority <= 99, s, "sched_fifo_priority", || {
-            format!("must be 0 (off) or 1-99, got {}", self.sched_fifo_priority)
-        })?;
-        // The kernel's CPU set has 1024 entries; a larger index is no CPU of any machine.
-        require(self.cpu_affinity.iter().all(|&c| c < 1024), s, "cpu_affinity", || {
-            format!("CPU numbers must be < 1024, got {:?}", self.cpu_affinity)
-        })
+        for (key, p) in [
+            ("mocap_bridge_priority", self.mocap_bridge_priority),
+            ("daemon_priority", self.daemon_priority),
+            ("plant_priority", self.plant_priority),
+            ("stall_probe_priority", self.stall_probe_priority),
+        ] {
+            require(p <= 99, s, key, || format!("must be 0 (normal scheduler) or 1-99, got {p}"))?;
+        }
+        for (key, cpus) in [
+            ("mocap_bridge_cpus", &self.mocap_bridge_cpus),
+            ("daemon_cpus", &self.daemon_cpus),
+            ("plant_cpus", &self.plant_cpus),
+        ] {
+            // The kernel's CPU set has 1024 entries; a larger index is no CPU of any machine.
+            require(cpus.iter().all(|&c| c < 1024), s, key, || {
+                format!("CPU numbers must be < 1024, got {cpus:?}")
+            })?;
+        }
+        Ok(())
     }
 }
 
@@ -369,7 +441,6 @@ pub struct Daemon {
     pub wait_strategy: WaitStrategy,
     /// Spin-then-block: poll from this long [us] before the expected arrival of the next pose.
     pub spin_window_us: f64,
-    pub realtime: Realtime,
 }
 
 impl Default for Daemon {
@@ -392,7 +463,6 @@ impl Default for Daemon {
             telemetry_capacity: 4096,
             wait_strategy: WaitStrategy::Block,
             spin_window_us: 200.0,
-            realtime: Realtime::default(),
         }
     }
 }
@@ -423,8 +493,7 @@ impl Daemon {
         require(self.telemetry_capacity >= 16, s, "telemetry_capacity", || {
             format!("must be >= 16, got {}", self.telemetry_capacity)
         })?;
-        short_duration(s, "spin_window_us", self.spin_window_us, 1e3)?;
-        self.realtime.validate(&format!("{s}.realtime"))
+        short_duration(s, "spin_window_us", self.spin_window_us, 1e3)
     }
 }
 

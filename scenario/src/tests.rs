@@ -119,3 +119,56 @@ fn unknown_controller_is_rejected() {
     let text = GOOD.replace("controller = \"clf-cbf-qp\"", "controller = \"pid\"");
     assert_refused(&text, "daemon.controller", "must be nominal, clf-qp or clf-cbf-qp");
 }
+
+#[test]
+fn a_duration_that_rounds_to_zero_ns_is_refused() {
+    let text = GOOD.replace("pose_deadline_ms = 10.0", "pose_deadline_ms = 1e-9");
+    assert_refused(&text, "daemon.pose_deadline_ms", "between 1 ns and one hour");
+    let text = GOOD.replace("compute_budget_us = 1000.0", "compute_budget_us = 1e-4");
+    assert_refused(&text, "daemon.compute_budget_us", "between 1 ns and one hour");
+}
+
+#[test]
+fn a_duration_that_would_overflow_is_refused() {
+    let text = GOOD.replace("watchdog_timeout_ms = 50.0", "watchdog_timeout_ms = 1e300");
+    assert_refused(&text, "plant.watchdog_timeout_ms", "between 1 ns and one hour");
+    let text = GOOD.replace("status_rate_hz = 10.0", "status_rate_hz = 1e-300");
+    assert_refused(&text, "daemon.status_rate_hz", "between 1 ns and one hour");
+    let text = GOOD.replace("latency_ms = 0.0", "latency_ms = 1e300");
+    assert_refused(&text, "mocap.latency_ms", "at most one hour");
+}
+
+#[test]
+fn a_cpu_number_past_the_kernels_cpu_set_is_refused() {
+    let text = GOOD.replace("daemon_cpus = []", "daemon_cpus = [0, 1024]");
+    assert_refused(&text, "realtime.daemon_cpus", "< 1024");
+}
+
+#[test]
+fn epsilon_at_or_above_mu_is_refused() {
+    let text = GOOD.replace("epsilon = 0.025", "epsilon = 0.05");
+    assert_refused(&text, "controller.epsilon", "must be < mu");
+}
+
+#[test]
+fn a_start_or_goal_inside_an_obstacle_is_refused() {
+    let text = GOOD.replace("x_m = -1.08\ny_m = 1.37", "x_m = -0.6\ny_m = 0.45");
+    assert_refused(&text, "initial", "inside obstacles[0]");
+    let text = GOOD.replace("[goal]\nx_m = 0.0\ny_m = 0.0", "[goal]\nx_m = -0.6\ny_m = 0.3");
+    assert_refused(&text, "goal", "inside obstacles[0]");
+}
+
+#[test]
+fn deadlines_that_contradict_each_other_are_refused() {
+    let text = GOOD.replace("pose_deadline_ms = 10.0", "pose_deadline_ms = 3.0");
+    assert_refused(&text, "daemon.pose_deadline_ms", "must exceed a frame");
+    let text = GOOD.replace("watchdog_timeout_ms = 50.0", "watchdog_timeout_ms = 12.0");
+    assert_refused(&text, "plant.watchdog_timeout_ms", "longest silence of a working daemon");
+    let text = GOOD.replace("feedback_max_age_ms = 20.0", "feedback_max_age_ms = 0.5");
+    assert_refused(&text, "daemon.feedback_max_age_ms", "plant's tick");
+}
+
+#[test]
+fn the_default_actuator_has_a_finite_torque_limit() {
+    assert!(crate::Actuator::default().torque_limit_nm.is_finite());
+}

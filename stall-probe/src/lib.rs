@@ -4,9 +4,10 @@
 //! times a minute, and a deadline miss of the system is explained only when such a stall
 //! overlaps it. One thread per CPU, because a virtual CPU can be paused while the other runs.
 //!
-//! A stall is kept as the interval in which the probe could not run: from its previous wake-up
-//! (the last instant it is known to have run) to the late wake-up. The probe cannot see a pause
-//! shorter than its threshold, nor one inside its own sleep that ends before its deadline.
+//! A stall is kept as the interval from the deadline the probe missed to its late wake-up: the
+//! machine (or that CPU) certainly stood still for all of it, so the interval is a lower bound of
+//! the pause (which may have begun up to a period earlier). The probe cannot see a pause shorter
+//! than its threshold, nor one inside its own sleep that ends before its deadline.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -25,7 +26,7 @@ const MAX_STALLS: usize = 10_000;
 /// An interval in which the probe could not run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Stall {
-    /// The probe's previous wake-up: the stall began after it.
+    /// The deadline the probe missed.
     pub from_ns: u64,
     /// The late wake-up.
     pub to_ns: u64,
@@ -91,19 +92,14 @@ impl Report {
     }
 }
 
-/// The stall time that explains a deadline missed between `from_ns` and `to_ns` by a stream
-/// with period `period_ns`: without stalls a sample comes every period, so the machine must have
-/// stood still for at least the deadline less two periods (the sample's own spacing and one
-/// period of jitter) inside the window.
-pub fn stall_needed_for_miss_ns(deadline_ns: u64, period_ns: u64) -> u64 {
-    deadline_ns.saturating_sub(2 * period_ns)
-}
-
 impl Report {
-    /// Whether the stalls explain a deadline of `deadline_ns` missed between `from_ns` and
-    /// `to_ns` by a stream of period `period_ns` ([`stall_needed_for_miss_ns`]).
-    pub fn explains_miss(&self, from_ns: u64, to_ns: u64, deadline_ns: u64, period_ns: u64) -> bool {
-        self.overlap_ns(from_ns, to_ns) >= stall_needed_for_miss_ns(deadline_ns, period_ns).max(1)
+    /// Whether the stalls explain a gap from `from_ns` to `to_ns` in a stream of period
+    /// `period_ns` (no sample taken, or a wake-up that late): without stalls a sample comes every
+    /// period, so the machine must have stood still for all of the gap but two periods (the
+    /// sample's own spacing and one of jitter), and for some time in any case.
+    pub fn explains_gap(&self, from_ns: u64, to_ns: u64, period_ns: u64) -> bool {
+        let needed = to_ns.saturating_sub(from_ns).saturating_sub(2 * period_ns).max(1);
+        self.overlap_ns(from_ns, to_ns) >= needed
     }
 }
 
@@ -188,7 +184,6 @@ fn run_on(cpu: usize, config: Config, stop: &AtomicBool) -> Report {
     let mut stalls = Vec::with_capacity(MAX_STALLS);
     let mut not_kept = 0;
     let start = monotonic_ns();
-    let mut last_woke = start;
     let mut due = start + config.period_ns;
     let mut wakeups = 0;
     while !stop.load(Ordering::Relaxed) {
@@ -199,12 +194,11 @@ fn run_on(cpu: usize, config: Config, stop: &AtomicBool) -> Report {
         hist.saturating_record(late.max(1));
         if late >= config.threshold_ns {
             if stalls.len() < MAX_STALLS {
-                stalls.push(Stall { from_ns: last_woke, to_ns: woke, late_ns: late, cpu });
+                stalls.push(Stall { from_ns: due, to_ns: woke, late_ns: late, cpu });
             } else {
                 not_kept += 1;
             }
         }
-        last_woke = woke;
         // The next deadline after now: a long stall is one stall, not a burst of late wake-ups.
         due += config.period_ns * ((woke - due) / config.period_ns + 1);
     }

@@ -29,8 +29,12 @@ fn a_sigstopped_probe_reports_the_stop_as_one_stall() {
     let report = Report::read(&out).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
 
-    let covering: Vec<_> =
-        report.stalls.iter().filter(|s| s.from_ns <= stopped_ns && s.to_ns >= continued_ns).collect();
+    // A stall starts at the deadline the probe missed: up to a period (1 ms) after the stop.
+    let covering: Vec<_> = report
+        .stalls
+        .iter()
+        .filter(|s| s.from_ns <= stopped_ns + 1_000_000 && s.to_ns >= continued_ns)
+        .collect();
     // Every CPU's probe thread saw it, each as one stall.
     let cpus: std::collections::BTreeSet<usize> = report.stalls.iter().map(|s| s.cpu).collect();
     assert!(
@@ -39,6 +43,11 @@ fn a_sigstopped_probe_reports_the_stop_as_one_stall() {
         report.stalls
     );
     assert!(covering.iter().all(|s| s.late_ns >= 50_000_000), "{covering:?}");
-    assert!(report.overlap_ns(stopped_ns, continued_ns) == continued_ns - stopped_ns);
+    assert!(report.overlap_ns(stopped_ns, continued_ns) + 1_000_000 >= continued_ns - stopped_ns);
+    assert!(report.explains_gap(stopped_ns, continued_ns, 1_000_000));
+    assert!(
+        !report.explains_gap(stopped_ns - 100_000_000, continued_ns, 1_000_000),
+        "a longer gap needs a longer stall"
+    );
     assert!(report.worst_latency_us >= 50_000.0);
 }

@@ -102,7 +102,7 @@ pub fn unexplained_misses(
         .expect("reading the daemon's missed deadlines")
         .into_iter()
         .filter(|m| !injected.iter().any(|&(a, z)| m.since_ns < z && m.detected_ns > a))
-        .filter(|m| !stalls.explains_miss(m.since_ns, m.detected_ns, b.pose_deadline_ns, b.frame_ns))
+        .filter(|m| !stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns))
         .collect()
 }
 
@@ -190,14 +190,24 @@ pub fn at_rest_from(rec: &Recording, from_ns: u64) -> Option<u64> {
     }
 }
 
-/// One line of the fault table, collected into docs/faults.md: the bound and the worst of the
-/// measured reactions over the repeats.
+/// Where [`report`] leaves its rows: `robot-tool fault-table` renders them into docs/faults.md.
+pub fn results_dir() -> std::path::PathBuf {
+    crate::system::workspace().join("target/fault-results")
+}
+
+/// One line of the fault table: the bound and the worst of the measured reactions over the
+/// repeats. Printed, and written as a row file for `robot-tool fault-table`.
 pub fn report(fault: &str, bound_ns: Option<u64>, measured_ns: &[u64], outcome: &str) {
     let ms = |ns: u64| format!("{:.3}", ns as f64 * 1e-6);
     let worst = measured_ns.iter().max().map_or("-".into(), |&w| ms(w));
-    println!(
-        "FAULT-RESULT | {fault} | {} | {worst} | {} | {outcome}",
+    let row = format!(
+        "| {fault} | {} | {worst} | {} | {outcome} |",
         bound_ns.map_or("-".into(), ms),
         measured_ns.len()
     );
+    println!("FAULT-RESULT {row}");
+    let slug: String = fault.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }).collect();
+    let dir = results_dir();
+    std::fs::create_dir_all(&dir).expect("creating the fault results directory");
+    std::fs::write(dir.join(format!("{slug}.row")), format!("{row}\n")).expect("writing a fault result");
 }

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{ActuatorFeedback, DaemonStatus, Message, MocapPose, PlantState, TorqueCommand};
-use ipc_types::services::{self, Ipc, NAMESPACE_ENV};
+use ipc_types::services::{self, Ipc, NAMESPACE_ENV, PAIRING_ENV};
 
 /// One system test at a time, across the test binary.
 pub fn serial() -> MutexGuard<'static, ()> {
@@ -101,6 +101,8 @@ impl Drop for Proc {
 pub struct Harness {
     pub namespace: String,
     pub dir: PathBuf,
+    /// The pairing token of the processes this harness starts.
+    pub token: String,
 }
 
 impl Harness {
@@ -110,7 +112,8 @@ impl Harness {
         let dir = std::env::temp_dir().join(format!("robot-tests-{namespace}"));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("creating the run directory");
-        Self { namespace, dir }
+        let token = format!("{:016x}", rand::random::<u64>());
+        Self { namespace, dir, token }
     }
 
     /// Starts a binary of the workspace in the namespace, stderr and stdout to `dir/name.log`.
@@ -119,6 +122,7 @@ impl Harness {
         let child = Command::new(bins().join(bin))
             .args(args)
             .env(NAMESPACE_ENV, &self.namespace)
+            .env(PAIRING_ENV, &self.token)
             .current_dir(workspace())
             .stdout(log.try_clone().expect("log"))
             .stderr(log)
@@ -132,7 +136,8 @@ impl Harness {
     pub fn wait_ready<T: Message>(&self) {
         let ipc = Ipc::in_namespace("test-ready", &self.namespace).unwrap();
         let start = Instant::now();
-        while ipc.publishers::<T>().unwrap() == 0 {
+        // A service being created cannot be opened yet: that is "not ready", not a failure.
+        while ipc.publishers::<T>().unwrap_or(0) == 0 {
             assert!(start.elapsed() < Duration::from_secs(20), "{} never got its publisher", T::TOPIC);
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -280,7 +285,11 @@ impl Recorder {
         let flag = stop.clone();
         let namespace = namespace.to_string();
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let probe = stall_probe::Probe::start(stall_probe::Config::default());
+        // At the top real-time priority where permitted, as the supervisor runs it.
+        let priority =
+            scenario::Realtime::default().for_process(scenario::RtProcess::StallProbe).fifo_priority;
+        let probe =
+            stall_probe::Probe::start(stall_probe::Config { fifo_priority: priority, ..Default::default() });
         let handle = std::thread::spawn(move || {
             let ipc = Ipc::in_namespace("test-recorder", &namespace).unwrap();
             let poses = ipc.receiver::<MocapPose>().unwrap();

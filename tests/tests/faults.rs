@@ -437,7 +437,8 @@ fn plant_refuses_lying_commands() {
     let mut plant = h.spawn("plant-sim", "plant-sim", &["run", "--scenario", path.to_str().unwrap()]);
     h.wait_ready::<ipc_types::messages::PlantState>();
     let rec = h.record();
-    let ipc = Ipc::in_namespace("liar", &h.namespace).unwrap();
+    // It stands in for this run's daemon (paired), so the plant's own command checks are tested.
+    let ipc = Ipc::paired("daemon", &h.namespace, &h.token).unwrap();
     let tx = ipc.sender::<TorqueCommand>().unwrap();
     let cmd = |mode: u8, tau: f64, seq: u64| {
         let now = monotonic_ns();
@@ -633,6 +634,16 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
             .all(|c| c.valid_until_ns == c.pose_capture_time_ns + b.pose_max_age_ns),
         "a TRACK valid past its pose's maximum age"
     );
+    // And what the plant applied: never a TRACK past its validity (to the plant's tick).
+    let by_seq: HashMap<u64, &TorqueCommand> = cmds.iter().map(|c| (c.seq, c)).collect();
+    for (_, f) in rec.feedback.iter().filter(|(_, f)| f.plant_mode == PlantMode::Track as u8) {
+        if let Some(c) = by_seq.get(&f.last_command_seq).filter(|c| c.mode == CommandMode::Track as u8) {
+            assert!(
+                f.time_ns <= c.valid_until_ns + b.tick_ns,
+                "the plant applied a TRACK past its validity: {f:?}"
+            );
+        }
+    }
     let mut rest_ms = f64::NAN;
     if target != Target::Plant && resume_after.is_none() {
         let speed = speed_at(&rec, stop_ns);
@@ -818,4 +829,137 @@ fn bad_configuration_starts_nothing() {
         check(name, file.to_str().unwrap(), needle);
     }
     check("missing scenario file", "/nonexistent/scenario.toml", "/nonexistent/scenario.toml");
+}
+
+/// Valid TRACK commands from `ipc`'s publisher, one per frame for `n` frames.
+fn send_tracks(ipc: &Ipc, n: u64, b: &Bounds) {
+    let tx = ipc.sender::<TorqueCommand>().unwrap();
+    for seq in 1..=n {
+        let now = monotonic_ns();
+        tx.send(&TorqueCommand {
+            layout_version: TorqueCommand::LAYOUT_VERSION,
+            mode: CommandMode::Track as u8,
+            seq,
+            publish_time_ns: now,
+            valid_until_ns: now + b.pose_max_age_ns,
+            tau_l: 0.05,
+            tau_r: 0.05,
+            ..Default::default()
+        })
+        .unwrap();
+        std::thread::sleep(Duration::from_nanos(b.frame_ns));
+    }
+}
+
+/// Who may drive the robot: processes that are not this run's daemon take the free command
+/// publisher (no daemon runs) and send well-formed TRACK commands. The plant refuses every one,
+/// counts and logs them, and never drives; the same commands from the paired daemon's name and
+/// token are obeyed, so the refusal is the pairing's doing.
+#[test]
+fn rogue_command_publisher_is_refused() {
+    let _serial = serial();
+    let name = "rogue command publisher";
+    let h = Harness::new("rogue-commands");
+    let path = workspace().join("scenarios/paper-experiment.toml");
+    let b = Bounds::of(&Scenario::load(&path).unwrap());
+    let mut plant = h.spawn(
+        "plant-sim",
+        "plant-sim",
+        &["run", "--scenario", path.to_str().unwrap(), "--run-dir", h.dir.to_str().unwrap()],
+    );
+    h.wait_ready::<ipc_types::messages::PlantState>();
+    let rec = h.record();
+    for rogue in [
+        Ipc::paired("daemon", &h.namespace, "not-this-runs-token").unwrap(),
+        Ipc::in_namespace("robot-tool", &h.namespace).unwrap(),
+    ] {
+        send_tracks(&rogue, 150, &b);
+    }
+    let paired_from = monotonic_ns();
+    send_tracks(&Ipc::paired("daemon", &h.namespace, &h.token).unwrap(), 100, &b);
+    let rec = rec.finish();
+    plant.signal(libc::SIGTERM);
+    assert!(plant.wait(Duration::from_secs(10)).success());
+    let plant_report = read_report(&h.dir, "plant.json");
+    let refused = plant_report["commands_from_unpaired"].as_u64().unwrap();
+    assert!(refused >= 290, "{name}: only {refused} of 300 rogue commands refused");
+    let fb = |f: &ipc_types::messages::ActuatorFeedback| f.plant_mode == PlantMode::Track as u8;
+    assert!(
+        !rec.feedback.iter().any(|(_, f)| f.time_ns < paired_from && fb(f)),
+        "{name}: the plant drove on a rogue's command"
+    );
+    assert!(
+        rec.feedback.iter().any(|(_, f)| f.time_ns > paired_from && fb(f)),
+        "{name}: the paired daemon was not obeyed"
+    );
+    assert!(h.log("plant-sim").contains("not this run's daemon"), "{name}: not logged");
+    report(
+        name,
+        None,
+        &[],
+        &format!("{refused} of 300 refused, counted and logged; the paired daemon obeyed"),
+    );
+}
+
+/// A pose publisher that is not this run's bridge, sending well-formed poses while the bridge is
+/// not up: the daemon never acts on them (it stays stopped, counting them), and acts once the
+/// real bridge publishes.
+#[test]
+fn rogue_pose_publisher_is_refused() {
+    let _serial = serial();
+    let name = "rogue pose publisher";
+    let h = Harness::new("rogue-poses");
+    let path = workspace().join("scenarios/paper-experiment.toml");
+    let s = Scenario::load(&path).unwrap();
+    let b = Bounds::of(&s);
+    let (scenario, dir) = (path.to_str().unwrap(), h.dir.to_str().unwrap());
+    let rec = h.record();
+    let mut plant = h.spawn("plant-sim", "plant-sim", &["run", "--scenario", scenario, "--run-dir", dir]);
+    h.wait_ready::<ipc_types::messages::PlantState>();
+    let mut daemon = h.spawn("daemon", "daemon", &["--scenario", scenario, "--run-dir", dir]);
+    h.wait_ready::<TorqueCommand>();
+    {
+        let rogue = Ipc::paired("mocap-bridge", &h.namespace, "not-this-runs-token").unwrap();
+        let tx = rogue.sender::<ipc_types::messages::MocapPose>().unwrap();
+        for frame in 0..300 {
+            let now = monotonic_ns();
+            tx.send(&ipc_types::messages::MocapPose {
+                layout_version: ipc_types::messages::MocapPose::LAYOUT_VERSION,
+                body_id: 1,
+                stream_id: 7,
+                frame,
+                capture_time_ns: now,
+                publish_time_ns: now,
+                x: s.initial.x_m,
+                y: s.initial.y_m,
+                yaw: s.initial.theta_rad,
+                quality: ipc_types::messages::quality::VALID,
+                ..Default::default()
+            })
+            .unwrap();
+            std::thread::sleep(Duration::from_nanos(b.frame_ns));
+        }
+    }
+    let bridge_from = monotonic_ns();
+    let mut bridge = h.spawn("mocap-bridge", "mocap-bridge", &["--scenario", scenario, "--run-dir", dir]);
+    std::thread::sleep(Duration::from_millis(1500));
+    let rec = rec.finish();
+    for p in [&mut bridge, &mut daemon, &mut plant] {
+        p.signal(libc::SIGTERM);
+        assert!(p.wait(Duration::from_secs(10)).success());
+    }
+    let cmds = commands(&rec);
+    assert!(
+        first_acting_after(&cmds, 0).is_some_and(|c| c.publish_time_ns > bridge_from),
+        "{name}: acted on a rogue pose"
+    );
+    let daemon_report = read_report(&h.dir, "daemon.json");
+    let refused = daemon_report["poses_from_unpaired"].as_u64().unwrap();
+    assert!(refused >= 290, "{name}: only {refused} of 300 rogue poses refused");
+    report(
+        name,
+        None,
+        &[],
+        &format!("{refused} of 300 refused and counted; acting only on the run's bridge"),
+    );
 }

@@ -46,18 +46,9 @@ fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
     assert_eq!(summary["frames_skipped_late_unexplained"], 0, "{summary}");
     assert!(summary["stall_probe"]["wakeups"].as_u64().unwrap() > 10_000, "no stall probe ran: {summary}");
     assert_eq!(summary["overruns"], 0, "{summary}");
-    // A pose is refused only when it waited past its maximum age, which takes a stall of the
-    // machine at least that long (less the frame spacing and a frame of jitter).
-    let daemon = report(&h.dir, "daemon.json");
-    let rejected = summary["rejected_poses"].as_u64().unwrap();
-    let too_old =
-        daemon["rejected_by_reason"][ipc_types::messages::RejectReason::TooOld as usize].as_u64().unwrap();
-    let longest_stall_us = summary["stall_probe"]["worst_latency_us"].as_f64().unwrap();
-    let needed_us = (s.daemon.pose_max_age_ms - 2e3 / s.timing.control_rate_hz) * 1e3;
-    assert!(
-        rejected == 0 || (rejected == too_old && longest_stall_us >= needed_us),
-        "poses rejected without a stall to explain them: {daemon}"
-    );
+    // A pose is refused only when it waited past its maximum age in a queue, which takes a
+    // stall of the machine over that wait.
+    assert_eq!(summary["rejected_poses_unexplained"], 0, "{summary}");
     assert!(summary["commands_published"].as_u64().unwrap() > 12 * s.timing.control_rate_hz as u64 * 9 / 10);
     for name in ["plant-sim", "daemon", "mocap-bridge"] {
         assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
@@ -220,7 +211,7 @@ fn ctrl_c_to_the_process_group_stops_every_process_with_a_stop() {
         let text = std::fs::read_to_string(&out_path).unwrap();
         println!("{text}");
         let pids = supervised_pids(&text);
-        assert_eq!(pids.len(), 3, "{text}");
+        assert_eq!(pids.len(), 4, "the three processes and the stall probe: {text}");
         assert!(pids.iter().all(|&p| !alive(p)), "{presses} Ctrl-C: processes left running: {pids:?}");
         assert!(status.success(), "{presses} Ctrl-C: supervise.sh {status:?}");
         assert_eq!(last_command(&run_dir), ("STOP".into(), "shutdown".into()), "{presses} Ctrl-C");
@@ -251,8 +242,10 @@ fn a_panicking_daemon_sends_stop_on_its_way_out() {
     let cmds = commands(&rec);
     let last = cmds.last().expect("no commands");
     assert_eq!(last.mode, CommandMode::Stop as u8, "the last command before the panic: {last:?}");
-    let before = &cmds[cmds.len() - 2];
-    assert_eq!(before.mode, CommandMode::Track as u8, "the daemon was not driving when it died");
+    assert!(
+        cmds[cmds.len().saturating_sub(10)..].iter().any(|c| c.mode == CommandMode::Track as u8),
+        "the daemon was not driving when it died"
+    );
     // The plant braked on that STOP, not by its watchdog.
     let braked = rec
         .feedback

@@ -1,6 +1,7 @@
 //! `robot-tool`: small commands around the running system.
 
 mod echo;
+mod fault_table;
 mod nodes;
 mod summary;
 
@@ -46,6 +47,15 @@ enum Command {
         #[arg(long)]
         scenario: PathBuf,
     },
+    /// Renders the fault suite's result rows into the table of a document (between its
+    /// `<!-- fault-table:begin -->` and `<!-- fault-table:end -->` lines).
+    FaultTable {
+        /// The rows the suite wrote (`target/fault-results`).
+        #[arg(long, default_value = "target/fault-results")]
+        rows: PathBuf,
+        #[arg(long, default_value = "docs/faults.md")]
+        doc: PathBuf,
+    },
     /// Combines the processes' reports in a run directory into summary.json.
     Summary {
         #[arg(long)]
@@ -83,8 +93,12 @@ fn main() -> anyhow::Result<()> {
             println!("plant-sim {}", s.restart_plant.name());
             println!("max_restarts {}", s.max_restarts);
             println!("ready_timeout_s {}", s.ready_timeout_s);
+            let probe =
+                scenario::Scenario::load(&scenario)?.realtime.for_process(scenario::RtProcess::StallProbe);
+            println!("stall_probe_priority {}", probe.fifo_priority);
             Ok(())
         }
+        Command::FaultTable { rows, doc } => fault_table::run(&rows, &doc),
         Command::Summary { run_dir, scenario, exits } => summary::run(&run_dir, &scenario, &exits),
     }
 }

@@ -2,6 +2,7 @@
 
 use std::path::Path;
 
+use ipc_types::messages::RejectReason;
 use serde_json::{Value, json};
 
 fn read(run_dir: &Path, name: &str) -> Value {
@@ -27,34 +28,36 @@ fn exit_entry(spec: &str) -> anyhow::Result<(String, Value)> {
     ))
 }
 
-/// The run's deadline misses and skipped frames, each explained or not by a stall the probe saw
-/// (a probe that did not run explains nothing).
-fn against_stalls(run_dir: &Path, scenario: &scenario::Scenario, mocap: &Value) -> anyhow::Result<Value> {
+/// The run's deadline misses, rejected poses and skipped frames, each explained by a stall the
+/// probe saw or not (a probe that did not run explains nothing). What the daemon counted but did
+/// not record (a record lost, a file missing) is unexplained: the totals come from its counters.
+fn against_stalls(
+    run_dir: &Path,
+    scenario: &scenario::Scenario,
+    daemon: &Value,
+    mocap: &Value,
+) -> anyhow::Result<Value> {
     let stalls = stall_probe::Report::read(&run_dir.join(stall_probe::REPORT_FILE)).ok();
-    let deadline_ns = (scenario.daemon.pose_deadline_ms * 1e6).round() as u64;
     let frame_ns = (1e9 / scenario.timing.control_rate_hz) as u64;
-    let (mut explained, mut unexplained) = (0, 0);
-    for m in daemon::telemetry::read_misses(run_dir)? {
-        match &stalls {
-            Some(r) if r.explains_miss(m.since_ns, m.detected_ns, deadline_ns, frame_ns) => {
-                explained += m.periods
-            }
-            _ => unexplained += m.periods,
-        }
-    }
-    let (mut skipped_explained, mut skipped_unexplained) = (0, 0);
+    let explains = |from: u64, to: u64| stalls.as_ref().is_some_and(|r| r.explains_gap(from, to, frame_ns));
+    let misses: u64 = daemon::telemetry::read_misses(run_dir)?
+        .iter()
+        .filter(|m| explains(m.since_ns, m.detected_ns))
+        .map(|m| m.periods)
+        .sum();
+    // Only a pose that waited too long in a queue can be refused while nothing is wrong.
+    let rejections = daemon::telemetry::read_rejections(run_dir)?
+        .iter()
+        .filter(|r| r.reason == RejectReason::TooOld.name() && explains(r.capture_ns, r.at_ns))
+        .count() as u64;
+    let mut skipped = 0;
     for w in mocap["late_wakeups"].as_array().into_iter().flatten() {
-        let (due, woke, frames) = (
-            w["due_ns"].as_u64().unwrap_or(0),
-            w["woke_ns"].as_u64().unwrap_or(0),
-            w["frames_skipped"].as_u64().unwrap_or(0),
-        );
-        // A wake-up late by L is explained when the machine stood still for at least half of it.
-        match &stalls {
-            Some(r) if 2 * r.overlap_ns(due, woke) >= woke - due => skipped_explained += frames,
-            _ => skipped_unexplained += frames,
+        let (due, woke) = (w["due_ns"].as_u64().unwrap_or(0), w["woke_ns"].as_u64().unwrap_or(0));
+        if explains(due, woke) {
+            skipped += w["frames_skipped"].as_u64().unwrap_or(0);
         }
     }
+    let unexplained = |total: &Value, explained: u64| total.as_u64().map(|t| t.saturating_sub(explained));
     let probe = stalls.as_ref().map_or(Value::Null, |r| {
         json!({
             "wakeups": r.wakeups,
@@ -68,10 +71,12 @@ fn against_stalls(run_dir: &Path, scenario: &scenario::Scenario, mocap: &Value) 
         })
     });
     Ok(json!({
-        "deadline_misses_explained": explained,
-        "deadline_misses_unexplained": unexplained,
-        "frames_skipped_late_explained": skipped_explained,
-        "frames_skipped_late_unexplained": skipped_unexplained,
+        "deadline_misses_explained": misses,
+        "deadline_misses_unexplained": unexplained(&daemon["deadline_misses"], misses),
+        "rejected_poses_explained": rejections,
+        "rejected_poses_unexplained": unexplained(&daemon["poses_rejected"], rejections),
+        "frames_skipped_late_explained": skipped,
+        "frames_skipped_late_unexplained": unexplained(&mocap["frames_skipped_late"], skipped),
         "stall_probe": probe,
     }))
 }
@@ -81,7 +86,7 @@ pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<
     let plant = read(run_dir, "plant.json");
     let daemon = read(run_dir, "daemon.json");
     let mocap = read(run_dir, "mocap.json");
-    let explained = against_stalls(run_dir, &scenario, &mocap)?;
+    let explained = against_stalls(run_dir, &scenario, &daemon, &mocap)?;
     let mut exit_status = serde_json::Map::new();
     for spec in exits {
         let (name, entry) = exit_entry(spec)?;
@@ -109,6 +114,11 @@ pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<
         "saturated_commands": daemon["saturated_commands"],
         "feedback_rejected": daemon["feedback_rejected"],
         "daemon_final_stop_reason": daemon["final_stop_reason"],
+        "realtime": {
+            "daemon": read(run_dir, "realtime-daemon.json"),
+            "plant-sim": read(run_dir, "realtime-plant-sim.json"),
+            "mocap-bridge": read(run_dir, "realtime-mocap-bridge.json"),
+        },
     });
     if let (Some(s), Some(e)) = (summary.as_object_mut(), explained.as_object()) {
         s.extend(e.clone());
@@ -141,6 +151,17 @@ pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<
         n(&summary["frames_skipped_late"]),
         n(&summary["frames_skipped_late_unexplained"])
     );
+    let refused: Vec<String> = ["daemon", "plant-sim", "mocap-bridge"]
+        .iter()
+        .flat_map(|p| summary["realtime"][*p]["refused"].as_array().cloned().unwrap_or_default())
+        .filter_map(|v| v.as_str().map(String::from))
+        .collect();
+    let probe_fifo = summary["stall_probe"]["fifo_applied"].as_bool().unwrap_or(false);
+    if refused.is_empty() {
+        println!("  real-time profile: applied (stall probe SCHED_FIFO: {probe_fifo})");
+    } else {
+        println!("  real-time profile: NOT fully applied: {}", refused.join("; "));
+    }
     if summary["daemon_final_stop_reason"] == "stream-untrusted" {
         println!(
             "  WARNING: the pose stream reset its numbering and stayed untrusted: the robot stood stopped"

@@ -28,6 +28,23 @@ pub struct Row {
     pub b: [f64; 2],
 }
 
+impl Row {
+    fn is_finite(&self) -> bool {
+        self.a.is_finite() && self.b.iter().all(|x| x.is_finite())
+    }
+}
+
+/// What a QP with a non-finite coefficient returns: no input, reported infeasible. Every test in
+/// the solvers is a comparison, which NaN fails silently (a NaN `b` with a finite partner would
+/// pass `n > 0` on the partner alone), so such input never reaches them.
+const NON_FINITE: QpSolution = QpSolution {
+    ubar: [f64::NAN; 2],
+    delta: [f64::NAN; 2],
+    region: Region::Unconstrained,
+    infeasible: true,
+    binding_cbf: None,
+};
+
 /// Which constraints are active at the minimiser: the regions of Theorem 1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
@@ -80,6 +97,9 @@ fn from_multipliers(clf: Row, l1: f64, cbf: Row, l2: f64, m: f64, infeasible: bo
 
 /// Theorem 1 (eq:QPcontrol). `clf.a` is `gamma_f(a1)`; `cbf` is the one CBF row, if any.
 pub fn closed_form(clf: Row, cbf: Option<Row>, m: f64) -> QpSolution {
+    if !clf.is_finite() || cbf.is_some_and(|r| !r.is_finite()) {
+        return NON_FINITE;
+    }
     let k = 1.0 + 1.0 / m;
     let cbf_present = cbf.is_some();
     let cbf = cbf.unwrap_or_default();
@@ -126,6 +146,9 @@ const MAX_ROWS: usize = MAX_OBSTACLES + 1;
 /// active-set enumeration (see the module documentation). `clf.a` is `gamma_f(a1)`.
 pub fn active_set(clf: Row, cbf: &[Row], m: f64) -> QpSolution {
     assert!(cbf.len() <= MAX_OBSTACLES, "at most {MAX_OBSTACLES} CBF rows");
+    if !clf.is_finite() || cbf.iter().any(|r| !r.is_finite()) {
+        return NON_FINITE;
+    }
     let n = cbf.len() + 1;
     let mut rows = [Row::default(); MAX_ROWS];
     rows[0] = clf;
@@ -300,4 +323,28 @@ fn kkt_violation(
         }
     }
     worst
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_non_finite_coefficient_is_infeasible_whatever_its_partner() {
+        let good = Row { a: 0.5, b: [1.0, 0.0] };
+        for bad in [
+            Row { a: f64::NAN, ..good },
+            Row { b: [f64::NAN, 1.0], ..good },
+            Row { b: [0.0, f64::INFINITY], ..good },
+        ] {
+            for s in [
+                closed_form(bad, Some(good), 1.0),
+                closed_form(good, Some(bad), 1.0),
+                active_set(good, &[good, bad], 1.0),
+            ] {
+                assert!(s.infeasible, "{bad:?} gave {s:?}");
+                assert!(!s.ubar.iter().any(|u| u.is_finite()), "{bad:?} gave an input: {s:?}");
+            }
+        }
+    }
 }

@@ -100,6 +100,12 @@ fn main() -> anyhow::Result<()> {
     bins();
     let duration = Duration::from_secs_f64(cli.duration);
 
+    // The machine's own stalls over the whole benchmark, reported beside its figures.
+    let probe_priority = s.realtime.for_process(scenario::RtProcess::StallProbe).fifo_priority;
+    let probe = stall_probe::Probe::start(stall_probe::Config {
+        fifo_priority: probe_priority,
+        ..Default::default()
+    });
     eprintln!("system: {} s on {} ({})", cli.duration, cli.scenario.display(), cli.wait_strategy);
     let system = system_run::run(
         &Harness::new("bench-system"),
@@ -116,6 +122,7 @@ fn main() -> anyhow::Result<()> {
         floors.push((t, run_relay(t, &s, cli.duration, spin_us)?));
     }
 
+    let stalls = probe.finish();
     let rate = s.timing.control_rate_hz;
     let (e2e, hops) = analysis::latencies(&system.traces);
     let (period, series) = analysis::period_error(&system.traces, rate);
@@ -148,6 +155,13 @@ fn main() -> anyhow::Result<()> {
         "wait_strategy": cli.wait_strategy,
         "bridge_spin_us": s.mocap.spin_before_due_us,
         "duration_s": cli.duration,
+        "realtime_profile": s.realtime.enabled,
+        "stall_probe": {
+            "fifo_applied": stalls.fifo_applied,
+            "latency_p99_us": stalls.latency_p99_us,
+            "worst_latency_us": stalls.worst_latency_us,
+            "stalls_over_1ms": stalls.stalls.len() as u64 + stalls.stalls_not_kept,
+        },
         "rate_hz": rate,
         "e2e_us": e2e,
         "hops_us": hops,
