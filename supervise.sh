@@ -45,6 +45,11 @@ max_restarts=$(policy max_restarts)
 ready_timeout=$(policy ready_timeout_s)
 probe_priority=$(policy stall_probe_priority)
 
+if [ -n "$run_dir" ] && [ -e "$run_dir" ] && [ -n "$(ls -A "$run_dir")" ]; then
+  echo "supervise.sh: run directory $run_dir is not empty (its reports would mix with this run's)" >&2
+  exit 2
+fi
+
 export ROBOT_IPC_NAMESPACE=${ROBOT_IPC_NAMESPACE:-robot}
 # This run's pairing token: the plant obeys only the daemon started here, the daemon listens
 # only to the bridge and plant started here (ipc-types/src/services.rs).
@@ -61,10 +66,6 @@ if ! flock -n 9 || [ "$(stat -L -c %i /proc/$$/fd/9)" != "$(stat -c %i "$lock" 2
 fi
 
 if [ -n "$run_dir" ]; then
-  if [ -e "$run_dir" ] && [ -n "$(ls -A "$run_dir")" ]; then
-    echo "supervise.sh: run directory $run_dir is not empty (its reports would mix with this run's)" >&2
-    exit 2
-  fi
   mkdir -p "$run_dir"
 else
   mkdir -p runs

@@ -57,7 +57,7 @@ s = json.load(open(sys.argv[1]))
 p = s.get("stall_probe") or {}
 rt = s.get("realtime", {}).get("daemon") or {}
 applied = "on" if sys.argv[3] == "on" and rt.get("applied") else ("off" if sys.argv[3] == "off" else "refused")
-print("| {} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {} |".format(
+print("| {} | {} | {} | {} | {} | {} | {} | {} | {:.1f} | {} |".format(
     sys.argv[2], applied, s["deadline_misses"], s["deadline_misses_unexplained"],
     s["frames_skipped_late"], s["frames_skipped_late_unexplained"], s["plant_watchdog_trips"],
     "yes" if s["parked"] else "no", p.get("worst_latency_us", float("nan")) / 1000, p.get("stalls_over_threshold")))

@@ -963,3 +963,47 @@ fn rogue_pose_publisher_is_refused() {
         &format!("{refused} of 300 refused and counted; acting only on the run's bridge"),
     );
 }
+
+/// The supervisor refuses what would mix two runs: a run directory that is not empty (its old
+/// reports would pass for this run's), and a second supervisor in the same namespace.
+#[test]
+fn supervisor_refuses_a_used_run_directory_and_a_second_supervisor() {
+    use std::os::fd::AsRawFd;
+    let _serial = serial();
+    bins();
+    let h = Harness::new("sup-refusals");
+    let run = |run_dir: &std::path::Path| {
+        Command::new(workspace().join("supervise.sh"))
+            .args(["--run-dir", run_dir.to_str().unwrap(), "--duration", "1"])
+            .env(ipc_types::services::NAMESPACE_ENV, &h.namespace)
+            .output()
+            .unwrap()
+    };
+    let used = h.dir.join("used");
+    std::fs::create_dir_all(&used).unwrap();
+    std::fs::write(used.join("summary.json"), "{}").unwrap();
+    let out = run(&used);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("is not empty"), "used run directory: {stderr}");
+    assert_eq!(
+        std::fs::read_to_string(used.join("summary.json")).unwrap(),
+        "{}",
+        "the old report was touched"
+    );
+    report("run directory not empty", None, &[], "refused, nothing started, nothing overwritten");
+
+    // Another supervisor holds the namespace's lock.
+    let lock_path = std::env::temp_dir().join(format!("robot-supervise-{}.lock", h.namespace));
+    let lock = std::fs::File::create(&lock_path).unwrap();
+    // SAFETY: flock on a file we own.
+    assert_eq!(unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) }, 0);
+    let fresh = h.dir.join("fresh");
+    let out = run(&fresh);
+    drop(lock);
+    std::fs::remove_file(&lock_path).unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("another supervisor"), "second supervisor: {stderr}");
+    assert!(!fresh.exists(), "the second supervisor created its run directory");
+    assert!(h.leftovers().is_empty());
+    report("second supervisor in the namespace", None, &[], "refused, nothing started");
+}
