@@ -55,6 +55,8 @@ export ROBOT_IPC_NAMESPACE=${ROBOT_IPC_NAMESPACE:-robot}
 # only to the bridge and plant started here (ipc-types/src/services.rs).
 ROBOT_PAIRING_TOKEN=$(od -An -N8 -tx8 /dev/urandom | tr -d ' ')
 export ROBOT_PAIRING_TOKEN
+# The processes stop (SIGTERM) if this script dies without its trap (SIGKILL).
+export ROBOT_STOP_WITH_PARENT=1
 # One supervisor per namespace: a second one would fight the first over its processes.
 lock="${TMPDIR:-/tmp}/robot-supervise-$ROBOT_IPC_NAMESPACE.lock"
 # The lock file is removed at the end; a supervisor that opened it just before is told by the

@@ -246,9 +246,9 @@ impl SafetyLoop {
                 // this pose): a miss of its own, like any other.
                 self.miss_deadline(received_ns, sink);
                 self.streaming = true;
-                // From this pose's capture, even if that is already past: a pose that arrives
-                // older than the deadline leaves the robot without a fresh one.
-                self.deadline_ns = pose.capture_time_ns + self.p.pose_deadline_ns;
+                // From this pose's capture; never back before a deadline already missed (the
+                // queue of a held-up daemon would count the same silence once per pose).
+                self.deadline_ns = self.deadline_ns.max(pose.capture_time_ns + self.p.pose_deadline_ns);
                 if self.fresh.replace((*pose, received_ns)).is_some() {
                     self.counters.poses_superseded += 1;
                 }
@@ -714,10 +714,11 @@ mod tests {
     #[test]
     fn a_pose_that_waited_in_a_queue_does_not_push_the_deadline_forward() {
         let mut r = resumed_rig();
-        // Captured one frame after the last, received 8 ms after its capture.
+        // Captured one frame after the last, received 5 ms after its capture (still inside the
+        // last pose's deadline, so no miss yet).
         r.now += FRAME;
         let capture = r.now;
-        r.now += 8_000_000;
+        r.now += 5_000_000;
         r.fresh_feedback();
         let p = r.next_pose(capture, false);
         r.wake_up(&[p]);

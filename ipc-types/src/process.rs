@@ -50,10 +50,18 @@ fn shutdown_flag() -> Arc<AtomicBool> {
     flag
 }
 
-/// SIGTERM when the process that started this one dies (a supervisor killed with SIGKILL runs
-/// no trap): the process then stops cleanly, the daemon sending STOP first, instead of running on
-/// unsupervised. Already orphaned at start (the parent died before this call): stop at once.
+/// Environment variable the supervisor (and the test harness) set for the processes it starts.
+pub const STOP_WITH_PARENT_ENV: &str = "ROBOT_STOP_WITH_PARENT";
+
+/// Under a supervisor ([`STOP_WITH_PARENT_ENV`] set): SIGTERM when the process that started this
+/// one dies (a supervisor killed with SIGKILL runs no trap), so the process stops cleanly, the
+/// daemon sending STOP first, instead of running on unsupervised. Already orphaned at start:
+/// stop at once. Started by hand, a process is left alone (a shell's `setsid` or `nohup` would
+/// otherwise stop it).
 fn stop_with_parent() {
+    if std::env::var_os(STOP_WITH_PARENT_ENV).is_none() {
+        return;
+    }
     // SAFETY: plain prctl and getppid.
     unsafe {
         let parent = libc::getppid();

@@ -215,22 +215,26 @@ pub fn run(
     let mut arrival_log: Vec<(u64, u64, u64)> =
         Vec::with_capacity(if arrivals.is_some() { ARRIVALS_CAPACITY } else { 0 });
     let mut k: u64 = 1;
+    let mut unpaired_logged_ns = 0u64;
     tracing::info!(rate_hz = p.rate_hz, watchdog_ms = p.watchdog_timeout_ms, "plant running");
 
-    // Integrates up to `$to` with the torques in force, switching a TRACK that expires on the
-    // way to braking at its expiry instant (a process held up must not apply it past that).
+    // Integrates up to `$to` a tick at a time, the torques recomputed at each step as the motor
+    // drivers would (the braking law follows the speed, or a long gap would overshoot), and a
+    // TRACK that expires on the way switched to braking at its expiry instant (a process held
+    // up must not apply it past that).
     macro_rules! advance_to {
         ($to:expr) => {{
             let to: u64 = $to;
-            if drive.mode == PlantMode::Track && drive.valid_until_ns < to {
-                let until = drive.valid_until_ns.max(state_ns);
-                state = plant.advance(&state, applied, (until - state_ns) as f64 * 1e-9, max_substep);
-                state_ns = until;
-                drive = expire(drive, until + 1, &mut summary);
+            while state_ns < to {
+                let mut step_end = to.min(state_ns + tick_ns);
+                if drive.mode == PlantMode::Track && drive.valid_until_ns < step_end {
+                    step_end = drive.valid_until_ns.max(state_ns);
+                }
+                state = plant.advance(&state, applied, (step_end - state_ns) as f64 * 1e-9, max_substep);
+                state_ns = step_end;
+                drive = expire(drive, state_ns + 1, &mut summary);
                 applied = plant.applied(drive_torques(&drive, &state, &brake_now));
             }
-            state = plant.advance(&state, applied, to.saturating_sub(state_ns) as f64 * 1e-9, max_substep);
-            state_ns = state_ns.max(to);
         }};
     }
     while !shutdown.load(Ordering::Relaxed) {
@@ -268,7 +272,11 @@ pub fn run(
             applied = plant.applied(drive_torques(&drive, &state, &brake_now));
         }
 
-        if commands.refused() > summary.commands_from_unpaired {
+        // Logged at most once a second: a rogue at full rate must not flood the log.
+        if commands.refused() > summary.commands_from_unpaired
+            && monotonic_ns() > unpaired_logged_ns + 1_000_000_000
+        {
+            unpaired_logged_ns = monotonic_ns();
             summary.commands_from_unpaired = commands.refused();
             tracing::warn!(
                 refused = summary.commands_from_unpaired,
@@ -342,6 +350,7 @@ pub fn run(
         })?;
     }
 
+    summary.commands_from_unpaired = commands.refused();
     summary.tick_lateness_p50_us = lateness.value_at_quantile(0.5) as f64 * 1e-3;
     summary.tick_lateness_p99_us = lateness.value_at_quantile(0.99) as f64 * 1e-3;
     summary.tick_lateness_max_us = lateness.max() as f64 * 1e-3;
@@ -370,7 +379,7 @@ fn expire(drive: Drive, now_ns: u64, summary: &mut PlantSummary) -> Drive {
     let in_force = drive.at(now_ns);
     if in_force != drive {
         summary.track_expiries += 1;
-        tracing::warn!(late_ns = now_ns - drive.valid_until_ns, "TRACK expired: braking");
+        tracing::warn!(valid_until_ns = drive.valid_until_ns, "TRACK expired: braking");
     }
     in_force
 }

@@ -366,9 +366,11 @@ pub struct RtSettings {
 }
 
 impl Realtime {
-    /// The settings of `process` (nothing when the profile is off).
+    /// The settings of `process` (nothing when the profile is off, but for the stall probe: the
+    /// instrument keeps its priority, or a run without the profile would blame every ordinary
+    /// preemption on the machine).
     pub fn for_process(&self, process: RtProcess) -> RtSettings {
-        if !self.enabled {
+        if !self.enabled && process != RtProcess::StallProbe {
             return RtSettings::default();
         }
         let (fifo_priority, cpus) = match process {
@@ -377,8 +379,7 @@ impl Realtime {
             RtProcess::Plant => (self.plant_priority, self.plant_cpus.clone()),
             RtProcess::StallProbe => (self.stall_probe_priority, Vec::new()),
         };
-        let mlockall = self.mlockall && process != RtProcess::StallProbe;
-        RtSettings { fifo_priority, cpus, mlockall }
+        RtSettings { fifo_priority, cpus, mlockall: self.mlockall }
     }
 
     pub(crate) fn validate(&self, s: &str) -> Check {

@@ -101,6 +101,14 @@ impl Report {
         let needed = to_ns.saturating_sub(from_ns).saturating_sub(2 * period_ns).max(1);
         self.overlap_ns(from_ns, to_ns) >= needed
     }
+
+    /// Whether the stalls explain a wake-up due at `due_ns` that came only at `woke_ns`: the
+    /// machine must have stood still for all of it but one period of the probe (a pause that
+    /// began inside the probe's sleep shows up to a period late).
+    pub fn explains_late_wakeup(&self, due_ns: u64, woke_ns: u64) -> bool {
+        let needed = woke_ns.saturating_sub(due_ns).saturating_sub(self.config.period_ns).max(1);
+        self.overlap_ns(due_ns, woke_ns) >= needed
+    }
 }
 
 /// The time inside `[from_ns, to_ns]` covered by any of `stalls` (their union: a pause of the

@@ -30,6 +30,14 @@ fn main() -> anyhow::Result<()> {
         threshold_ns: cli.threshold_us * 1000,
         fifo_priority: cli.fifo_priority,
     };
+    if cli.fifo_priority > 0 {
+        // At real-time priority the probe also keeps its pages: a page fault of its own under
+        // memory pressure would pass for a stall of the machine.
+        // SAFETY: plain syscall.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+            tracing::warn!("mlockall refused: {}", std::io::Error::last_os_error());
+        }
+    }
     let report = run(config, &process.shutdown);
     if cli.fifo_priority > 0 && !report.fifo_applied {
         tracing::warn!(priority = cli.fifo_priority, "SCHED_FIFO refused: the probe ran at normal priority");

@@ -81,6 +81,12 @@ pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stall
         ms(allowance)
     );
     if reaction > bound_ns {
+        // Only a probe above every thread of the system tells the machine's stalls from the
+        // system's own delays: without it, no allowance.
+        assert!(
+            stalls.fifo_applied,
+            "{what}: over its bound, and the stall probe did not run at real-time priority"
+        );
         println!(
             "{what}: {:.3} ms, over the bound by less than the {:.3} ms the machine stalled",
             ms(reaction),
@@ -98,8 +104,11 @@ pub fn unexplained_misses(
     stalls: &Report,
     injected: &[(u64, u64)],
 ) -> Vec<MissWindow> {
-    read_misses(dir)
-        .expect("reading the daemon's missed deadlines")
+    let misses = read_misses(dir).expect("reading the daemon's missed deadlines");
+    // Every miss the daemon counted must be on record: a lost record would hide one.
+    let counted = crate::system::report(dir, "daemon.json")["deadline_misses"].as_u64().unwrap();
+    assert_eq!(misses.iter().map(|m| m.periods).sum::<u64>(), counted, "missed deadlines not all on record");
+    misses
         .into_iter()
         .filter(|m| !injected.iter().any(|&(a, z)| m.since_ns < z && m.detected_ns > a))
         .filter(|m| !stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns))
@@ -195,6 +204,15 @@ pub fn results_dir() -> std::path::PathBuf {
     crate::system::workspace().join("target/fault-results")
 }
 
+/// One stamp per run of the suite (its process): the table is made from the newest run's rows
+/// only, so a test that failed cannot leave an older passing row standing.
+fn run_stamp() -> u64 {
+    static STAMP: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    *STAMP.get_or_init(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
+    })
+}
+
 /// One line of the fault table: the bound and the worst of the measured reactions over the
 /// repeats. Printed, and written as a row file for `robot-tool fault-table`.
 pub fn report(fault: &str, bound_ns: Option<u64>, measured_ns: &[u64], outcome: &str) {
@@ -209,5 +227,6 @@ pub fn report(fault: &str, bound_ns: Option<u64>, measured_ns: &[u64], outcome: 
     let slug: String = fault.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }).collect();
     let dir = results_dir();
     std::fs::create_dir_all(&dir).expect("creating the fault results directory");
-    std::fs::write(dir.join(format!("{slug}.row")), format!("{row}\n")).expect("writing a fault result");
+    std::fs::write(dir.join(format!("{slug}.row")), format!("{}\t{row}\n", run_stamp()))
+        .expect("writing a fault result");
 }

@@ -123,6 +123,7 @@ impl Harness {
             .args(args)
             .env(NAMESPACE_ENV, &self.namespace)
             .env(PAIRING_ENV, &self.token)
+            .env(ipc_types::process::STOP_WITH_PARENT_ENV, "1")
             .current_dir(workspace())
             .stdout(log.try_clone().expect("log"))
             .stderr(log)

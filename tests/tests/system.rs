@@ -45,7 +45,24 @@ fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
     assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
     assert_eq!(summary["frames_skipped_late_unexplained"], 0, "{summary}");
     assert!(summary["stall_probe"]["wakeups"].as_u64().unwrap() > 10_000, "no stall probe ran: {summary}");
-    assert_eq!(summary["overruns"], 0, "{summary}");
+    // Where the machine permits it (root here), the probe runs above every thread of the system,
+    // so the stalls it reports are the machine's, not the system's own delays.
+    // SAFETY: plain getter.
+    if unsafe { libc::geteuid() } == 0 {
+        assert_eq!(summary["stall_probe"]["fifo_applied"], true, "{summary}");
+    }
+    // A step over budget (replaced by STOP) only where the machine stood still inside it.
+    let stalls = stall_probe::Report::read(&h.dir.join(stall_probe::REPORT_FILE)).unwrap();
+    let budget_ns = (s.daemon.compute_budget_us * 1e3) as u64;
+    let text = std::fs::read_to_string(h.dir.join("commands.csv")).unwrap();
+    for row in text.lines().skip(1).filter(|l| l.contains(",compute-overrun,")) {
+        let f: Vec<u64> = row.split(',').map(|x| x.parse().unwrap_or(0)).collect();
+        let (published, received) = (f[0], f[8]);
+        assert!(
+            stalls.explains_late_wakeup(received + budget_ns, published),
+            "a compute overrun no stall explains: {row}"
+        );
+    }
     // A pose is refused only when it waited past its maximum age in a queue, which takes a
     // stall of the machine over that wait.
     assert_eq!(summary["rejected_poses_unexplained"], 0, "{summary}");

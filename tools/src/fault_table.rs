@@ -7,14 +7,27 @@ const BEGIN: &str = "<!-- fault-table:begin -->";
 const END: &str = "<!-- fault-table:end -->";
 
 pub fn run(rows_dir: &Path, doc: &Path) -> anyhow::Result<()> {
-    let mut rows = Vec::new();
+    // Each row is `<run stamp>\t<markdown row>`: only the newest run's rows are taken.
+    let mut stamped: Vec<(u64, String)> = Vec::new();
     for entry in std::fs::read_dir(rows_dir).map_err(|e| anyhow::anyhow!("{}: {e}", rows_dir.display()))? {
         let path = entry?.path();
         if path.extension().is_some_and(|e| e == "row") {
-            rows.push(std::fs::read_to_string(&path)?.trim().to_string());
+            let text = std::fs::read_to_string(&path)?;
+            let (stamp, row) = text
+                .trim()
+                .split_once('\t')
+                .ok_or_else(|| anyhow::anyhow!("{}: no run stamp", path.display()))?;
+            stamped.push((stamp.parse()?, row.to_string()));
         }
     }
-    anyhow::ensure!(!rows.is_empty(), "{}: no fault results (run the fault suite first)", rows_dir.display());
+    let newest = stamped.iter().map(|(s, _)| *s).max();
+    anyhow::ensure!(newest.is_some(), "{}: no fault results (run the fault suite first)", rows_dir.display());
+    let stale = stamped.iter().filter(|(s, _)| Some(*s) != newest).count();
+    if stale > 0 {
+        println!("left out {stale} rows of an older run (their tests did not report in the newest one)");
+    }
+    let mut rows: Vec<String> =
+        stamped.into_iter().filter(|(s, _)| Some(*s) == newest).map(|(_, r)| r).collect();
     rows.sort();
     let text = std::fs::read_to_string(doc).map_err(|e| anyhow::anyhow!("{}: {e}", doc.display()))?;
     let (Some(a), Some(b)) = (text.find(BEGIN), text.find(END)) else {

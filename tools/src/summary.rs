@@ -53,7 +53,7 @@ fn against_stalls(
     let mut skipped = 0;
     for w in mocap["late_wakeups"].as_array().into_iter().flatten() {
         let (due, woke) = (w["due_ns"].as_u64().unwrap_or(0), w["woke_ns"].as_u64().unwrap_or(0));
-        if explains(due, woke) {
+        if stalls.as_ref().is_some_and(|r| r.explains_late_wakeup(due, woke)) {
             skipped += w["frames_skipped"].as_u64().unwrap_or(0);
         }
     }
@@ -62,6 +62,8 @@ fn against_stalls(
         json!({
             "wakeups": r.wakeups,
             "fifo_applied": r.fifo_applied,
+            // Below real-time priority the probe also sees the system's own delays as stalls.
+            "explanations_reliable": r.fifo_applied,
             "latency_p50_us": r.latency_p50_us,
             "latency_p99_us": r.latency_p99_us,
             "worst_latency_us": r.worst_latency_us,
