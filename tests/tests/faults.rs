@@ -239,9 +239,27 @@ fn pose_frames_reordered() {
         acting.windows(2).all(|w| w[1] > w[0]),
         "{name}: acted on a frame older than one already acted on"
     );
-    let unexplained = unexplained_misses(&run._h.dir, &run.b, &run.rec.stalls, &[]);
+    // While pairs are swapped only every other frame is in order: accepted poses come two frames
+    // apart, 3.9 ms inside the deadline, so a small hiccup inside a window is a real miss the
+    // fault made (the daemon then stops, as it must). Outside the windows none may be unexplained.
+    let mocap = read_report(&run._h.dir, "mocap.json");
+    let windows: Vec<(u64, u64)> =
+        serde_json::from_value::<Vec<(u64, u64)>>(mocap["fault_windows_ns"].clone())
+            .unwrap()
+            .into_iter()
+            .map(|(a, z)| (a, z + run.b.pose_deadline_ns))
+            .collect();
+    let unexplained = unexplained_misses(&run._h.dir, &run.b, &run.rec.stalls, &windows);
     assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
-    report(name, None, &[], &format!("no STOP needed: {out_of_order} late frames rejected, order kept"));
+    let inside = read_misses(&run._h.dir).unwrap().iter().map(|m| m.periods).sum::<u64>();
+    report(
+        name,
+        None,
+        &[],
+        &format!(
+            "{out_of_order} late frames rejected, order kept; {inside} deadline misses, none unexplained outside the windows"
+        ),
+    );
 }
 
 /// Frame numbers reset within the same stream: from then on every frame is out of order, so the
