@@ -198,7 +198,17 @@ fn ctrl_c_to_the_process_group_stops_every_process_with_a_stop() {
         let run_dir = h.dir.join("run");
         let out_path = h.dir.join("supervise.out");
         let out = std::fs::File::create(&out_path).unwrap();
-        let mut sup = Command::new(workspace().join("supervise.sh"))
+        let mut sup = Command::new(workspace().join("supervise.sh"));
+        // As a terminal's shell starts it: SIGINT at its default (a test runner started in the
+        // background may hand it down ignored, and a shell cannot trap a signal ignored at entry).
+        // SAFETY: only async-signal-safe calls between fork and exec.
+        unsafe {
+            sup.pre_exec(|| {
+                libc::signal(libc::SIGINT, libc::SIG_DFL);
+                Ok(())
+            })
+        };
+        let mut sup = sup
             .args(["--run-dir", run_dir.to_str().unwrap()])
             .env(ipc_types::services::NAMESPACE_ENV, &h.namespace)
             .process_group(0)
