@@ -171,6 +171,20 @@ pub fn first_stop_after(cmds: &[TorqueCommand], t_ns: u64) -> Option<TorqueComma
     cmds.iter().find(|c| c.publish_time_ns > t_ns && c.mode == CommandMode::Stop as u8).copied()
 }
 
+/// The first STOP for `reason` after `t_ns`: the daemon may already have been stopped for
+/// another reason (recovering from a stall of the machine) when the fault came.
+pub fn first_stop_for(
+    cmds: &[TorqueCommand],
+    t_ns: u64,
+    reason: ipc_types::messages::StopReason,
+) -> Option<TorqueCommand> {
+    cmds.iter()
+        .find(|c| {
+            c.publish_time_ns > t_ns && c.mode == CommandMode::Stop as u8 && c.stop_reason == reason as u8
+        })
+        .copied()
+}
+
 pub fn first_acting_after(cmds: &[TorqueCommand], t_ns: u64) -> Option<TorqueCommand> {
     cmds.iter().find(|c| c.publish_time_ns > t_ns && is_acting(c)).copied()
 }

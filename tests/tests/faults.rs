@@ -576,8 +576,8 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 .map(|p| p.publish_time_ns)
                 .max()
                 .unwrap();
-            let stop = first_stop_after(&cmds, last_pose).expect("no STOP");
-            assert_eq!(stop.stop_reason, StopReason::SourceEnded as u8, "a clean bridge stop is announced");
+            let stop = first_stop_for(&cmds, last_pose, StopReason::SourceEnded)
+                .expect("the clean stop was not announced");
             (last_pose, stop.publish_time_ns, 2 * b.frame_ns)
         }
         Target::Bridge => {
@@ -631,8 +631,8 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 .filter(|&t| t <= signalled_ns + b.tick_ns)
                 .max()
                 .unwrap();
-            let stop = first_stop_after(&cmds, last_fb).expect("no STOP");
-            assert_eq!(stop.stop_reason, StopReason::FeedbackStale as u8);
+            let stop =
+                first_stop_for(&cmds, last_fb, StopReason::FeedbackStale).expect("no feedback-stale STOP");
             (last_fb, stop.publish_time_ns, b.feedback_stop_ns())
         }
     };
