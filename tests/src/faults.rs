@@ -143,19 +143,6 @@ pub fn touched_frames(dir: &Path) -> Vec<Touched> {
         .collect()
 }
 
-/// Groups touched frames into the fault's windows: frames whose capture times are closer than
-/// `gap_ns` belong to one window.
-pub fn windows(touched: &[Touched], gap_ns: u64) -> Vec<Vec<Touched>> {
-    let mut out: Vec<Vec<Touched>> = Vec::new();
-    for t in touched {
-        match out.last_mut() {
-            Some(w) if t.scheduled_ns.abs_diff(w.last().unwrap().scheduled_ns) < gap_ns => w.push(t.clone()),
-            _ => out.push(vec![t.clone()]),
-        }
-    }
-    out
-}
-
 pub fn is_acting(c: &TorqueCommand) -> bool {
     c.mode == CommandMode::Track as u8 || c.mode == CommandMode::Hold as u8
 }
