@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Parser;
-use daemon::controller::ControllerKind;
+use controller::ControllerKind;
 use daemon::runtime::{self, Options};
 use ipc_types::messages::StopReason;
 use scenario::Scenario;

@@ -18,9 +18,9 @@ use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, MocapPose, Sto
 use ipc_types::services::{Ipc, Receiver, Sender};
 use scenario::{Scenario, WaitStrategy};
 
-use crate::controller::ControllerKind;
 use crate::safety::{SafetyLoop, Snapshot, Telemetry};
 use crate::telemetry;
+use controller::ControllerKind;
 
 /// Options from the command line.
 #[derive(Debug, Clone, Default)]

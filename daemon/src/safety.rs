@@ -11,9 +11,9 @@ use ipc_types::messages::{
     TorqueCommand, quality,
 };
 
-use crate::controller::transform::{WheelSpeeds, body_velocity};
-use crate::controller::{ActiveRegion, Controller, ControllerKind, Measurement};
 use crate::validation::{Limits, PoseValidator, ms_to_ns};
+use controller::transform::{WheelSpeeds, body_velocity};
+use controller::{ActiveRegion, Controller, ControllerKind, Measurement};
 
 /// Region code of a command no controller step produced.
 pub const NO_REGION: u8 = 255;

@@ -3,7 +3,7 @@
 
 use ipc_types::messages::{Message, MocapPose, RejectReason, quality};
 
-use crate::controller::math::wrap_to_pi;
+use controller::math::wrap_to_pi;
 
 /// The limits, in the units the checks use.
 #[derive(Debug, Clone, Copy, PartialEq)]

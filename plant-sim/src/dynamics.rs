@@ -1,7 +1,7 @@
 //! The robot: kinematics eq:6 and kinetics eq:kinetics driven by wheel torques, integrated with
 //! RK4, and the actuator between the command and the wheels.
 
-use daemon::controller::transform::{Torques, wheel_speeds};
+use controller::transform::{Torques, wheel_speeds};
 
 /// `(x, y, theta, v, omega)` in the world frame; `theta` is continuous (not wrapped).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -103,7 +103,7 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use daemon::controller::transform::{body_velocity, torques_from_accelerations};
+    use controller::transform::{body_velocity, torques_from_accelerations};
 
     fn plant() -> Plant {
         let robot =

@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use daemon::controller::ControllerKind;
+use controller::ControllerKind;
 use plant_sim::{offline, plot};
 use scenario::Scenario;
 

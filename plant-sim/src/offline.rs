@@ -6,7 +6,7 @@
 
 use std::fmt::Write as _;
 
-use daemon::controller::{Controller, ControllerKind, Measurement};
+use controller::{Controller, ControllerKind, Measurement};
 use scenario::Scenario;
 use serde::{Deserialize, Serialize};
 

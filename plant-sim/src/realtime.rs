@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use daemon::controller::transform::{Torques, brake, wheel_speeds};
+use controller::transform::{Torques, brake, wheel_speeds};
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, PlantState, TorqueCommand};
 use ipc_types::services::Ipc;

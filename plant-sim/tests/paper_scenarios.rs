@@ -1,6 +1,6 @@
 //! The closed loop against the paper's claims, on its two scenarios.
 
-use daemon::controller::ControllerKind;
+use controller::ControllerKind;
 use plant_sim::offline::{Record, Summary, simulate, summarize};
 use scenario::Scenario;
 

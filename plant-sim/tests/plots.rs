@@ -1,6 +1,6 @@
 //! The figures render: every file is written and is a PNG with content.
 
-use daemon::controller::ControllerKind;
+use controller::ControllerKind;
 use plant_sim::offline::simulate;
 use plant_sim::plot::render_all;
 use scenario::Scenario;

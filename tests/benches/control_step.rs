@@ -14,9 +14,9 @@ use std::hint::black_box;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT};
+use controller::qp::{self, Row};
+use controller::{ActiveRegion, Controller, ControllerKind, Measurement};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use daemon::controller::qp::{self, Row};
-use daemon::controller::{ActiveRegion, Controller, ControllerKind, Measurement};
 use scenario::Scenario;
 
 struct Recorded {

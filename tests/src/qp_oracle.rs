@@ -9,7 +9,7 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT};
-use daemon::controller::qp::Row;
+use controller::qp::Row;
 use nalgebra::{DMatrix, DVector};
 
 /// The minimiser, polished and KKT-checked.

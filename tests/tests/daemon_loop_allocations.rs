@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use daemon::controller::ControllerKind;
+use controller::ControllerKind;
 use ipc_types::messages::PlantState;
 use ipc_types::services::{Ipc, NAMESPACE_ENV};
 use mocap_bridge::bridge::{self, Pacing};

@@ -1,6 +1,6 @@
 //! Theorem 1's closed form and the multi-obstacle active-set method against a general QP solver.
 
-use daemon::controller::qp::{self, QpSolution, Region, Row};
+use controller::qp::{self, QpSolution, Region, Row};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use tests::qp_oracle::{self, OracleSolution};

@@ -2,7 +2,7 @@
 //! counting global allocator (per thread, so the test harness's own threads do not count)
 //! proves it for each controller, with one obstacle (closed form) and several (active set).
 
-use daemon::controller::{Controller, ControllerKind, Measurement};
+use controller::{Controller, ControllerKind, Measurement};
 use tests::counting_alloc::{Counting, allocations};
 
 #[global_allocator]

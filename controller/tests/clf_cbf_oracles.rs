@@ -1,8 +1,8 @@
 //! The CLF and CBF against independent oracles: finite differences for gradients and time
 //! derivatives, a general Lyapunov solve for `P`, and the paper's decrease claim for eq:16.
 
-use daemon::controller::cbf::Barrier;
-use daemon::controller::clf::ClfParams;
+use controller::cbf::Barrier;
+use controller::clf::ClfParams;
 use nalgebra::{Matrix2, Matrix4, Vector4};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};

@@ -1,7 +1,7 @@
 //! The zeroing CBF of Prop. 2 for circular obstacles, `h = h0(x, y) - l_v v^2 - l_omega omega^2`,
 //! and its row of eq:QP1. Evaluated in the world frame (the barrier is frame-invariant).
 
-use super::qp::Row;
+use crate::qp::Row;
 
 /// One obstacle's barrier: `h0 = gain ((x - cx)^2 + (y - cy)^2 - radius^2)`.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,7 +1,7 @@
 //! Continuous polar angles. The CLF lives on `alpha, psi` in R, not on the circle (the note,
 //! "State, frames, angles"): each new sample is unwrapped against the previous one.
 
-use super::math::wrap_to_pi;
+use crate::math::wrap_to_pi;
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(crate) struct PolarTracker {

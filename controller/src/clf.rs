@@ -2,7 +2,7 @@
 //!
 //! State `chi = (rho, alpha, psi, z, omega~)`; `z = (v - v*)/rho`, `omega~ = omega - omega*`.
 
-use super::math::{clf_integral, dsinc, sinc};
+use crate::math::{clf_integral, dsinc, sinc};
 
 /// Gains and the constants derived from them once (`P`, `c_Q`).
 #[derive(Debug, Clone, Copy, PartialEq)]
