@@ -10,79 +10,65 @@
 pub mod cbf;
 pub mod clf;
 pub mod math;
+pub mod model;
 mod polar;
 pub mod qp;
+pub mod safe;
 pub mod transform;
 
-use std::fmt;
-use std::str::FromStr;
-
+pub use scenario::ControllerKind;
 use scenario::{MAX_OBSTACLES, Scenario};
 
 use cbf::{Barrier, BarrierTerms};
 use clf::ClfParams;
+use model::State;
 use polar::PolarTracker;
 use qp::{Region, Row};
-use transform::{Torques, torques_from_accelerations};
+use safe::SafeMode;
+use safe::route::Route;
+use transform::{Torques, accelerations_from_torques, torques_from_accelerations};
 
-/// Which of the paper's three controllers runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum ControllerKind {
-    /// eq:16, no QP.
-    Nominal,
-    /// The gamma-m QP with the CLF row only.
-    ClfQp,
-    /// The gamma-m QP with the CLF row and one CBF row per obstacle.
-    ClfCbfQp,
-}
-
-impl ControllerKind {
-    pub const ALL: [ControllerKind; 3] = [Self::Nominal, Self::ClfQp, Self::ClfCbfQp];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Nominal => "nominal",
-            Self::ClfQp => "clf-qp",
-            Self::ClfCbfQp => "clf-cbf-qp",
-        }
-    }
-}
-
-impl fmt::Display for ControllerKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for ControllerKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown controller `{s}` (expected nominal, clf-qp or clf-cbf-qp)"))
-    }
-}
-
-/// What produced the command: the hold law, the nominal law, or a region of Theorem 1.
+/// What produced the command: the hold law, the nominal law, a region of Theorem 1, or in the
+/// `safe` mode the route its nominal took and whether the backup limited it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ActiveRegion {
     Hold,
     Nominal,
     Qp(Region),
+    /// `safe`: the paper's CLF law, accepted by the filter.
+    Direct,
+    /// `safe`: the circulating law, accepted by the filter.
+    Around,
+    /// `safe`: the filter blended in (or sent only) the braking backup.
+    Backup,
 }
 
 impl ActiveRegion {
+    pub const ALL: [ActiveRegion; 9] = [
+        Self::Hold,
+        Self::Nominal,
+        Self::Qp(Region::Unconstrained),
+        Self::Qp(Region::Clf),
+        Self::Qp(Region::Cbf),
+        Self::Qp(Region::ClfCbf),
+        Self::Direct,
+        Self::Around,
+        Self::Backup,
+    ];
+
     /// A stable small code, for fixed-layout messages.
     pub fn code(self) -> u8 {
         match self {
             Self::Qp(r) => r as u8,
             Self::Nominal => 4,
             Self::Hold => 5,
+            Self::Direct => 6,
+            Self::Around => 7,
+            Self::Backup => 8,
         }
     }
 
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             Self::Hold => "hold",
             Self::Nominal => "nominal",
@@ -90,6 +76,9 @@ impl ActiveRegion {
             Self::Qp(Region::Clf) => "clf",
             Self::Qp(Region::Cbf) => "cbf",
             Self::Qp(Region::ClfCbf) => "clf-cbf",
+            Self::Direct => "direct",
+            Self::Around => "around",
+            Self::Backup => "backup",
         }
     }
 }
@@ -129,6 +118,14 @@ pub struct Diagnostics {
     pub qp_infeasible: bool,
     /// Index of the critical obstacle.
     pub critical_obstacle: Option<usize>,
+    /// `safe`: share of the nominal torques in the command (1 when accepted, 0 when braking);
+    /// 1 in the paper's modes.
+    pub blend: f64,
+    /// `safe`: lower bound of the clearance over the held period and the braking path after it
+    /// [m]; NaN in the paper's modes.
+    pub predicted_clearance: f64,
+    /// `safe`: not even braking passed the check (the brake was sent).
+    pub backup_infeasible: bool,
 }
 
 /// The command of one step.
@@ -152,6 +149,8 @@ pub struct Controller {
     n_barriers: usize,
     polar: PolarTracker,
     holding: bool,
+    /// The `safe` mode's filter and route, when it runs.
+    safe: Option<SafeMode>,
 }
 
 impl Controller {
@@ -173,6 +172,7 @@ impl Controller {
             n_barriers: scenario.obstacles.len(),
             polar: PolarTracker::default(),
             holding: false,
+            safe: (kind == ControllerKind::Safe).then(|| SafeMode::new(scenario)),
         }
     }
 
@@ -192,6 +192,9 @@ impl Controller {
     pub fn reset(&mut self) {
         self.polar = PolarTracker::default();
         self.holding = false;
+        if let Some(safe) = &mut self.safe {
+            safe.reset();
+        }
     }
 
     /// One control step.
@@ -223,16 +226,30 @@ impl Controller {
             barrier_terms[i] = Some(t);
         }
 
-        let law = if self.holding {
+        let mut law = if self.holding {
             self.hold_law(m)
+        } else if self.safe.is_some() {
+            self.safe_nominal(m, xg, yg, rho)
         } else {
             self.polar_law(m, xg, yg, rho, &rows[..self.n_barriers])
         };
+        let mut torques = torques_from_accelerations(&self.robot, law.u_v, law.u_omega);
+        let (mut blend, mut predicted_clearance, mut backup_infeasible) = (1.0, f64::NAN, false);
+        if let Some(safe) = &mut self.safe {
+            let state = State { x: m.x, y: m.y, theta: m.theta, v: m.v, omega: m.omega };
+            let f = safe.filter(&state, torques);
+            torques = f.torques;
+            (law.u_v, law.u_omega) = accelerations_from_torques(&self.robot, torques);
+            (blend, predicted_clearance, backup_infeasible) = (f.blend, f.prediction.clearance, f.infeasible);
+            if f.blend < 1.0 {
+                law.region = ActiveRegion::Backup;
+            }
+        }
         let critical_obstacle = law.binding.or(least_h);
         let critical = critical_obstacle.and_then(|i| barrier_terms[i]);
         let nan = f64::NAN;
         Output {
-            torques: torques_from_accelerations(&self.robot, law.u_v, law.u_omega),
+            torques,
             u_v: law.u_v,
             u_omega: law.u_omega,
             diag: Diagnostics {
@@ -252,7 +269,46 @@ impl Controller {
                 region: law.region,
                 qp_infeasible: law.infeasible,
                 critical_obstacle,
+                blend,
+                predicted_clearance,
+                backup_infeasible,
             },
+        }
+    }
+
+    /// The `safe` mode's nominal: the paper's CLF law (speed-governed) while the way is clear,
+    /// the circulating law around what blocks it.
+    fn safe_nominal(&mut self, m: &Measurement, xg: f64, yg: f64, rho: f64) -> Law {
+        let safe = self.safe.as_mut().expect("safe mode");
+        match safe.route([m.x, m.y], [self.goal.x_m, self.goal.y_m]) {
+            Route::Direct => {
+                let mut law = self.polar_law(m, xg, yg, rho, &[]);
+                let safe = self.safe.as_ref().expect("safe mode");
+                law.u_v = safe.router.speed_governed(m.v, law.u_v);
+                law.region = ActiveRegion::Direct;
+                law
+            }
+            Route::Around { obstacle, side } => {
+                // Leaving the paper's law: its angle branches restart when it resumes.
+                self.polar = PolarTracker::default();
+                let state = State { x: m.x, y: m.y, theta: m.theta, v: m.v, omega: m.omega };
+                let (u_v, u_omega) = safe.router.around(&state, safe.filter.discs(), obstacle, side);
+                let nan = f64::NAN;
+                Law {
+                    u_v,
+                    u_omega,
+                    ubar: [nan; 2],
+                    delta: [0.0; 2],
+                    region: ActiveRegion::Around,
+                    infeasible: false,
+                    binding: None,
+                    alpha: nan,
+                    psi: nan,
+                    v_lyap: nan,
+                    a1: nan,
+                    b1: [nan; 2],
+                }
+            }
         }
     }
 
@@ -284,7 +340,9 @@ impl Controller {
         let clf_row = Row { a: qp::gamma_f(clf.a1, self.gains.gamma), b: clf.b1 };
         let solution = match self.kind {
             ControllerKind::Nominal => None,
-            ControllerKind::ClfQp => Some(qp::closed_form(clf_row, None, self.gains.m)),
+            ControllerKind::ClfQp | ControllerKind::Safe => {
+                Some(qp::closed_form(clf_row, None, self.gains.m))
+            }
             ControllerKind::ClfCbfQp if rows.len() <= 1 => {
                 Some(qp::closed_form(clf_row, rows.first().copied(), self.gains.m))
             }

@@ -25,7 +25,8 @@ impl Torques {
             return self;
         }
         let s = limit / peak;
-        Self { left: self.left * s, right: self.right * s }
+        // The clamp only removes rounding: the larger torque is `limit` to an ulp.
+        Self { left: (self.left * s).clamp(-limit, limit), right: (self.right * s).clamp(-limit, limit) }
     }
 }
 
@@ -64,4 +65,13 @@ pub fn wheel_speeds(robot: &scenario::Robot, v: f64, omega: f64) -> WheelSpeeds 
 pub fn body_velocity(robot: &scenario::Robot, w: WheelSpeeds) -> (f64, f64) {
     let (r, two_r) = (robot.wheel_radius_m, 2.0 * robot.axle_length_m);
     (0.5 * r * (w.left + w.right), r * (w.left - w.right) / (2.0 * two_r))
+}
+
+/// eq:kinetics: `m v_dot = (tau_l + tau_r)/r`, `I omega_dot = 2R (tau_l - tau_r)/r`, the inverse
+/// of [`torques_from_accelerations`].
+pub fn accelerations_from_torques(robot: &scenario::Robot, wheel: Torques) -> (f64, f64) {
+    let v_dot = (wheel.left + wheel.right) / (robot.wheel_radius_m * robot.mass_kg);
+    let omega_dot =
+        2.0 * robot.axle_length_m * (wheel.left - wheel.right) / (robot.wheel_radius_m * robot.inertia_kg_m2);
+    (v_dot, omega_dot)
 }

@@ -37,7 +37,7 @@ fn main() -> anyhow::Result<()> {
     if let Some(w) = cli.wait_strategy {
         scenario.daemon.wait_strategy = w;
     }
-    let kind: ControllerKind = scenario.daemon.controller.parse().map_err(anyhow::Error::msg)?;
+    let kind = scenario.daemon.controller;
     // The loop runs on this thread; the telemetry thread goes back to the normal scheduler.
     let rt = scenario.realtime.for_process(scenario::RtProcess::Daemon);
     ipc_types::process::apply_realtime(

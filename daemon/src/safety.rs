@@ -64,6 +64,10 @@ pub struct Counters {
     /// Commands with a torque beyond the actuator's limit (the motors will saturate, and the
     /// barrier condition the controller computed no longer holds as computed).
     pub saturated_commands: u64,
+    /// `safe`: commands the filter limited with its braking backup, and commands for which not
+    /// even braking passed its check (the brake was sent).
+    pub backup_commands: u64,
+    pub backup_infeasible: u64,
 }
 
 /// What the loop tells its telemetry thread. `Copy`, so handing it over never allocates.
@@ -293,6 +297,12 @@ impl SafetyLoop {
         }
         if out.torques.left.abs().max(out.torques.right.abs()) > self.torque_limit_nm {
             self.counters.saturated_commands += 1;
+        }
+        if out.diag.region == ActiveRegion::Backup {
+            self.counters.backup_commands += 1;
+        }
+        if out.diag.backup_infeasible {
+            self.counters.backup_infeasible += 1;
         }
         let mode = if out.diag.region == ActiveRegion::Hold { CommandMode::Hold } else { CommandMode::Track };
         self.transition(mode, StopReason::None, received, sink);

@@ -1,33 +1,9 @@
 //! The robot: kinematics eq:6 and kinetics eq:kinetics driven by wheel torques, integrated with
 //! RK4, and the actuator between the command and the wheels.
 
-use controller::transform::{Torques, wheel_speeds};
-
-/// `(x, y, theta, v, omega)` in the world frame; `theta` is continuous (not wrapped).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct State {
-    pub x: f64,
-    pub y: f64,
-    pub theta: f64,
-    pub v: f64,
-    pub omega: f64,
-}
-
-impl State {
-    pub fn from_initial(i: &scenario::InitialState) -> Self {
-        Self { x: i.x_m, y: i.y_m, theta: i.theta_rad, v: i.v_mps, omega: i.omega_radps }
-    }
-
-    fn axpy(&self, h: f64, d: &State) -> State {
-        State {
-            x: self.x + h * d.x,
-            y: self.y + h * d.y,
-            theta: self.theta + h * d.theta,
-            v: self.v + h * d.v,
-            omega: self.omega + h * d.omega,
-        }
-    }
-}
+pub use controller::model::State;
+use controller::model::rk4;
+use controller::transform::{Torques, accelerations_from_torques, wheel_speeds};
 
 /// The robot and its motors.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,13 +26,9 @@ impl Plant {
         Torques { left: one(command.left), right: one(command.right) }
     }
 
-    /// eq:kinetics: `m v_dot = (tau_l + tau_r)/r`, `I omega_dot = 2R (tau_l - tau_r)/r`.
+    /// eq:kinetics.
     pub fn accelerations(&self, wheel: Torques) -> (f64, f64) {
-        let rb = &self.robot;
-        let v_dot = (wheel.left + wheel.right) / (rb.wheel_radius_m * rb.mass_kg);
-        let omega_dot =
-            2.0 * rb.axle_length_m * (wheel.left - wheel.right) / (rb.wheel_radius_m * rb.inertia_kg_m2);
-        (v_dot, omega_dot)
+        accelerations_from_torques(&self.robot, wheel)
     }
 
     /// The state derivative under motor torques `applied` (viscous friction acts on top).
@@ -69,23 +41,12 @@ impl Plant {
             applied
         };
         let (v_dot, omega_dot) = self.accelerations(wheel);
-        let (sin_t, cos_t) = s.theta.sin_cos();
-        State { x: s.v * cos_t, y: s.v * sin_t, theta: s.omega, v: v_dot, omega: omega_dot }
+        s.derivative(v_dot, omega_dot)
     }
 
     /// One classical RK4 step of length `h` with the torque held constant.
     pub fn rk4(&self, s: &State, applied: Torques, h: f64) -> State {
-        let k1 = self.derivative(s, applied);
-        let k2 = self.derivative(&s.axpy(0.5 * h, &k1), applied);
-        let k3 = self.derivative(&s.axpy(0.5 * h, &k2), applied);
-        let k4 = self.derivative(&s.axpy(h, &k3), applied);
-        State {
-            x: s.x + h / 6.0 * (k1.x + 2.0 * k2.x + 2.0 * k3.x + k4.x),
-            y: s.y + h / 6.0 * (k1.y + 2.0 * k2.y + 2.0 * k3.y + k4.y),
-            theta: s.theta + h / 6.0 * (k1.theta + 2.0 * k2.theta + 2.0 * k3.theta + k4.theta),
-            v: s.v + h / 6.0 * (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v),
-            omega: s.omega + h / 6.0 * (k1.omega + 2.0 * k2.omega + 2.0 * k3.omega + k4.omega),
-        }
+        rk4(s, h, |x| self.derivative(x, applied))
     }
 
     /// Integrates over `duration` with the torque held (zero-order hold), in equal RK4 substeps of

@@ -3,6 +3,7 @@
 //! for the motor drivers.
 
 pub mod dynamics;
+pub mod montecarlo;
 pub mod offline;
 pub mod plot;
 pub mod realtime;

@@ -7,7 +7,7 @@ use std::str::FromStr;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use controller::ControllerKind;
-use plant_sim::{offline, plot};
+use plant_sim::{montecarlo, offline, plot};
 use scenario::Scenario;
 
 #[derive(Parser)]
@@ -23,8 +23,8 @@ enum Command {
     Offline {
         #[arg(long)]
         scenario: PathBuf,
-        /// nominal, clf-qp or clf-cbf-qp.
-        #[arg(long, default_value = "clf-cbf-qp")]
+        /// safe, nominal, clf-qp or clf-cbf-qp.
+        #[arg(long, default_value = "safe")]
         controller: ControllerKind,
         /// Simulated time [s].
         #[arg(long, default_value_t = 30.0)]
@@ -45,12 +45,33 @@ enum Command {
         #[arg(long)]
         record_arrivals: Option<PathBuf>,
     },
+    /// Seeded randomized scenarios, offline on all cores: one CSV row per (scenario, controller),
+    /// the summary table (markdown, JSON) and its figures.
+    Montecarlo {
+        /// Gives the robot, the gains and the rates; the start, goal, obstacles and torque limit
+        /// are drawn.
+        #[arg(long, default_value = "scenarios/paper-sim.toml")]
+        scenario: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        n: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "clf-cbf-qp,safe")]
+        controllers: Vec<ControllerKind>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Instead: simulates scenario INDEX with each controller, writes `<controller>.csv` and
+        /// renders its figures into `--out`.
+        #[arg(long)]
+        replay: Option<u64>,
+    },
     /// Renders the paper's figures (path, polar coordinates, diagnostics) as PNGs.
     Plot {
         /// Also needed with --from-csv: it gives the obstacles, the start and the goal.
         #[arg(long)]
         scenario: PathBuf,
-        /// all, nominal, clf-qp or clf-cbf-qp.
+        /// all, or one controller.
         #[arg(long, default_value = "all")]
         controller: Controllers,
         /// Simulated time [s].
@@ -77,7 +98,7 @@ impl FromStr for Controllers {
         }
         s.parse()
             .map(|k| Self(vec![k]))
-            .map_err(|_| format!("unknown controller `{s}` (expected all, nominal, clf-qp or clf-cbf-qp)"))
+            .map_err(|_| format!("unknown controller `{s}` (expected all, {})", ControllerKind::expected()))
     }
 }
 
@@ -111,6 +132,33 @@ fn main() -> anyhow::Result<()> {
                 offline::write_csv(&path, &records).with_context(|| format!("writing {}", path.display()))?;
             }
             print!("{}", offline::summarize(&s, controller, &records).to_text());
+        }
+        Command::Montecarlo { scenario, n, seed, controllers, out, replay } => {
+            let base = Scenario::load(&scenario)?;
+            if let Some(index) = replay {
+                let s = montecarlo::draw(&base, seed, index);
+                let runs: Vec<plot::Run> = controllers
+                    .iter()
+                    .map(|&k| (k.name().to_string(), offline::simulate(&s, k, montecarlo::DURATION_S)))
+                    .collect();
+                std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+                for (label, records) in &runs {
+                    offline::write_csv(&out.join(format!("{label}.csv")), records)?;
+                    println!(
+                        "{label}:\n{}",
+                        offline::summarize(&s, label.parse().expect("a controller"), records).to_text()
+                    );
+                }
+                for file in plot::render_all(&s, &runs, &out)? {
+                    println!("{}", file.display());
+                }
+                return Ok(());
+            }
+            let outcomes = montecarlo::run(&base, seed, n, &controllers);
+            let summaries = montecarlo::report::summarize(&outcomes);
+            montecarlo::report::write(&out, &outcomes, &summaries, seed)?;
+            montecarlo::plot::render(&outcomes, &out)?;
+            print!("{}", montecarlo::report::markdown(&summaries, seed));
         }
         Command::Plot { scenario, controller, duration, from_csv, out_dir } => {
             let s = Scenario::load(&scenario)?;

@@ -42,26 +42,36 @@ pub struct Record {
     pub a1: f64,
     pub a2: f64,
     pub region: String,
+    /// `safe`: share of the nominal torques in the command (1 in the paper's modes).
+    pub blend: f64,
+    /// `safe`: the clearance the command's check guarantees over its period and the brake after it.
+    pub predicted_clearance: f64,
+    /// `safe`: not even braking passed the filter's check at this tick.
+    pub backup_infeasible: bool,
 }
 
 /// Runs `kind` on `scenario` for `duration` seconds; one record per control tick, including the
 /// tick at `t = 0` and the last tick at or before `duration`.
 pub fn simulate(scenario: &Scenario, kind: ControllerKind, duration: f64) -> Vec<Record> {
+    simulate_timed(scenario, kind, duration).0
+}
+
+/// [`simulate`], and the wall time of each control step [ns].
+pub fn simulate_timed(scenario: &Scenario, kind: ControllerKind, duration: f64) -> (Vec<Record>, Vec<u32>) {
     let mut controller = Controller::new(kind, scenario);
     let plant = Plant::new(scenario);
     let rate = scenario.timing.control_rate_hz;
     let ticks = (duration * rate + 1e-9).floor() as u64;
     let mut state = State::from_initial(&scenario.initial);
     let mut records = Vec::with_capacity(ticks as usize + 1);
+    let mut step_ns = Vec::with_capacity(ticks as usize + 1);
     for k in 0..=ticks {
         let t = k as f64 / rate;
-        let out = controller.step(&Measurement {
-            x: state.x,
-            y: state.y,
-            theta: state.theta,
-            v: state.v,
-            omega: state.omega,
-        });
+        let measurement =
+            Measurement { x: state.x, y: state.y, theta: state.theta, v: state.v, omega: state.omega };
+        let started = std::time::Instant::now();
+        let out = controller.step(&measurement);
+        step_ns.push(started.elapsed().as_nanos().min(u32::MAX as u128) as u32);
         let applied = plant.applied(out.torques);
         let d = &out.diag;
         records.push(Record {
@@ -87,11 +97,14 @@ pub fn simulate(scenario: &Scenario, kind: ControllerKind, duration: f64) -> Vec
             a1: d.a1,
             a2: d.a2,
             region: d.region.name().to_string(),
+            blend: d.blend,
+            predicted_clearance: d.predicted_clearance,
+            backup_infeasible: d.backup_infeasible,
         });
         let next = (k + 1) as f64 / rate;
         state = plant.advance(&state, applied, next - t, scenario.timing.max_substep_s);
     }
-    records
+    (records, step_ns)
 }
 
 /// The numbers a person wants from a run.

@@ -16,6 +16,8 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use scenario::Scenario;
 
+use controller::{ActiveRegion, ControllerKind};
+
 use crate::offline::Record;
 
 /// A run to plot and the label that names it in legends and file names.
@@ -37,16 +39,25 @@ const FONT_PATHS: [&str; 6] = [
 ];
 
 /// The `Record::region` names, bottom to top on the region panel.
-const REGIONS: [&str; 6] = ["hold", "nominal", "none", "clf", "cbf", "clf-cbf"];
+const REGIONS: [&str; ActiveRegion::ALL.len()] = {
+    let mut names = [""; ActiveRegion::ALL.len()];
+    let mut i = 0;
+    while i < names.len() {
+        names[i] = ActiveRegion::ALL[i].name();
+        i += 1;
+    }
+    names
+};
 
 // matplotlib's "tab10" colours: distinct from each other and on white.
 const TAB_BLUE: RGBColor = RGBColor(31, 119, 180);
 const TAB_ORANGE: RGBColor = RGBColor(255, 127, 14);
 const TAB_GREEN: RGBColor = RGBColor(44, 160, 44);
 const TAB_RED: RGBColor = RGBColor(214, 39, 40);
-/// Colours for runs that are not named after a controller (tab10's purple, brown, pink, grey).
+const TAB_PURPLE: RGBColor = RGBColor(148, 103, 189);
+/// Colours for runs that are not named after a controller (tab10's brown, pink, grey, olive).
 const PALETTE: [RGBColor; 4] =
-    [RGBColor(148, 103, 189), RGBColor(140, 86, 75), RGBColor(227, 119, 194), RGBColor(127, 127, 127)];
+    [RGBColor(140, 86, 75), RGBColor(227, 119, 194), RGBColor(127, 127, 127), RGBColor(188, 189, 34)];
 
 const TITLE_PX: u32 = 24;
 const SUBTITLE_PX: u32 = 17;
@@ -520,13 +531,14 @@ fn facing(ax: f64, ay: f64) -> Pos {
     Pos::new(h, v)
 }
 
-/// A run's colour: fixed for the three controllers so that every figure agrees.
+/// A run's colour: fixed per controller so that every figure agrees.
 fn run_color(label: &str, index: usize) -> RGBColor {
-    match label {
-        "nominal" => TAB_BLUE,
-        "clf-qp" => TAB_ORANGE,
-        "clf-cbf-qp" => TAB_GREEN,
-        _ => PALETTE[index % PALETTE.len()],
+    match label.parse() {
+        Ok(ControllerKind::Nominal) => TAB_BLUE,
+        Ok(ControllerKind::ClfQp) => TAB_ORANGE,
+        Ok(ControllerKind::ClfCbfQp) => TAB_GREEN,
+        Ok(ControllerKind::Safe) => TAB_PURPLE,
+        Err(_) => PALETTE[index % PALETTE.len()],
     }
 }
 

@@ -10,9 +10,13 @@
 //! Force-Controlled Nonholonomic Mobile Robots").
 
 mod error;
+mod kind;
+mod safe;
 mod sections;
 
 pub use error::ConfigError;
+pub use kind::ControllerKind;
+pub use safe::Safe;
 pub use sections::*;
 
 use std::path::{Path, PathBuf};
@@ -29,6 +33,9 @@ pub struct Scenario {
     pub robot: Robot,
     #[serde(default)]
     pub controller: Controller,
+    /// The `safe` mode's own parameters (the paper's gains above serve its nominal law too).
+    #[serde(default)]
+    pub safe: Safe,
     pub goal: Pose,
     /// Circular obstacles, one CBF row each.
     #[serde(default)]
@@ -84,6 +91,7 @@ impl Scenario {
     fn validate(&self) -> Result<(), (String, String)> {
         self.robot.validate("robot")?;
         self.controller.validate("controller")?;
+        self.safe.validate("safe")?;
         self.goal.validate("goal")?;
         if self.obstacles.len() > MAX_OBSTACLES {
             return Err((
@@ -125,6 +133,16 @@ impl Scenario {
             }
         }
         let d = &self.daemon;
+        // The daemon refuses poses that imply a faster robot than daemon.max_speed_mps.
+        if self.safe.max_speed_mps >= d.max_speed_mps {
+            return fail(
+                "safe.max_speed_mps",
+                format!(
+                    "must be below daemon.max_speed_mps ({}), which refuses poses of a faster robot, got {}",
+                    d.max_speed_mps, self.safe.max_speed_mps
+                ),
+            );
+        }
         let frame_ms = 1e3 / self.timing.control_rate_hz;
         // A pose arrives a frame (plus the source's latency) after the last: a deadline shorter
         // than that is missed by every pose.

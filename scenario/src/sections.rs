@@ -3,6 +3,8 @@
 
 use serde::Deserialize;
 
+use crate::ControllerKind;
+
 use crate::error::{
     Check, at_least, duration, finite, non_negative, positive, positive_or_inf, rate, require, short_duration,
 };
@@ -409,8 +411,8 @@ impl Realtime {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Daemon {
-    /// `nominal`, `clf-qp` or `clf-cbf-qp`.
-    pub controller: String,
+    /// `safe` (the default), or one of the paper's `nominal`, `clf-qp`, `clf-cbf-qp`.
+    pub controller: ControllerKind,
     /// No fresh pose for this long [ms] (about three frames at 330 Hz) and the daemon publishes
     /// STOP, then again every `stop_repeat_ms` while it lasts.
     pub pose_deadline_ms: f64,
@@ -447,7 +449,7 @@ pub struct Daemon {
 impl Default for Daemon {
     fn default() -> Self {
         Self {
-            controller: "clf-cbf-qp".into(),
+            controller: ControllerKind::Safe,
             pose_deadline_ms: 10.0,
             stop_repeat_ms: 10.0,
             pose_max_age_ms: 20.0,
@@ -470,12 +472,6 @@ impl Default for Daemon {
 
 impl Daemon {
     pub(crate) fn validate(&self, s: &str) -> Check {
-        require(
-            ["nominal", "clf-qp", "clf-cbf-qp"].contains(&self.controller.as_str()),
-            s,
-            "controller",
-            || format!("must be nominal, clf-qp or clf-cbf-qp, got {:?}", self.controller),
-        )?;
         duration(s, "pose_deadline_ms", self.pose_deadline_ms, 1e6)?;
         duration(s, "stop_repeat_ms", self.stop_repeat_ms, 1e6)?;
         duration(s, "pose_max_age_ms", self.pose_max_age_ms, 1e6)?;

@@ -103,6 +103,7 @@ fn paper_scenarios_state_the_real_time_defaults() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let s = Scenario::load(root.join("scenarios/paper-experiment.toml")).unwrap();
     assert_eq!(s.plant, crate::Plant::default());
+    assert_eq!(s.safe, crate::Safe::default());
     assert_eq!(s.daemon, crate::Daemon::default());
     assert_eq!(s.mocap, crate::Mocap::default());
     assert_eq!(s.supervisor, crate::Supervisor::default());
@@ -116,8 +117,8 @@ fn unknown_wait_strategy_is_an_error() {
 
 #[test]
 fn unknown_controller_is_rejected() {
-    let text = GOOD.replace("controller = \"clf-cbf-qp\"", "controller = \"pid\"");
-    assert_refused(&text, "daemon.controller", "must be nominal, clf-qp or clf-cbf-qp");
+    let text = GOOD.replace("controller = \"safe\"", "controller = \"pid\"");
+    assert_refused(&text, "daemon.controller", "expected nominal, clf-qp, clf-cbf-qp or safe");
 }
 
 #[test]
@@ -171,4 +172,16 @@ fn deadlines_that_contradict_each_other_are_refused() {
 #[test]
 fn the_default_actuator_has_a_finite_torque_limit() {
     assert!(crate::Actuator::default().torque_limit_nm.is_finite());
+}
+
+#[test]
+fn safe_speed_the_daemon_would_refuse_is_rejected() {
+    let text = GOOD.replace("max_speed_mps = 1.0", "max_speed_mps = 3.5");
+    assert_refused(&text, "safe.max_speed_mps", "below daemon.max_speed_mps");
+}
+
+#[test]
+fn safe_hysteresis_out_of_order_is_rejected() {
+    let text = GOOD.replace("block_exit_m = 0.15", "block_exit_m = 0.05");
+    assert_refused(&text, "safe.block_exit_m", "must exceed block_entry_m");
 }

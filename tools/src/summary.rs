@@ -114,6 +114,8 @@ pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<
         "final_pose": { "x": plant["final_x"], "y": plant["final_y"], "theta": plant["final_theta"] },
         "plant_track_expiries": plant["track_expiries"],
         "saturated_commands": daemon["saturated_commands"],
+        "backup_commands": daemon["backup_commands"],
+        "backup_infeasible": daemon["backup_infeasible"],
         "feedback_rejected": daemon["feedback_rejected"],
         "daemon_final_stop_reason": daemon["final_stop_reason"],
         "realtime": {

@@ -1,0 +1,223 @@
+//! The filter: accept the nominal torques only if holding them for one control period and then
+//! braking keeps the robot out of every obstacle; otherwise the largest verified blend of nominal
+//! and braking torques (gatekeeper, Agrawal, Chen and Panagou, T-RO 2024; the backup set of Chen,
+//! Jankovic, Santillo and Ames, CDC 2021).
+//!
+//! Why braking is always a verified candidate: the brake held for a period from `x_k` and then
+//! the brake from `x_{k+1}` is the brake's own sampled path from `x_k`, which the previous step
+//! verified as the backup of the command it accepted. By induction every accepted command keeps
+//! a verified way to stop, so the robot never enters the margin (under the model's assumptions,
+//! `docs/safety.md`). The blend of two torques inside the box stays inside it.
+
+use scenario::MAX_OBSTACLES;
+
+use crate::model::{State, rigid_body, rk4};
+use crate::safe::backup::{BrakeArc, brake_torques};
+use crate::transform::{Torques, accelerations_from_torques, torques_from_accelerations};
+
+/// Allowance for rounding in the comparison with the required clearance [m].
+pub const ROUNDING_M: f64 = 1e-9;
+
+/// An obstacle as the filter sees it: a disc the robot's centre must stay out of.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Disc {
+    pub centre: [f64; 2],
+    pub radius: f64,
+}
+
+impl Disc {
+    /// Distance from `p` to the boundary; negative inside.
+    pub fn clearance(&self, p: [f64; 2]) -> f64 {
+        (p[0] - self.centre[0]).hypot(p[1] - self.centre[1]) - self.radius
+    }
+}
+
+/// The check of one candidate: the held period, then the brake to rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction {
+    /// A lower bound of the clearance over the held period and the braking path [m].
+    pub clearance: f64,
+    /// The obstacle that bounds it.
+    pub obstacle: Option<usize>,
+    pub end_of_period: State,
+}
+
+/// What the filter made of the nominal torques.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Filtered {
+    pub torques: Torques,
+    /// Share of the nominal torques in the command: 1 when accepted, 0 when braking.
+    pub blend: f64,
+    /// The check of the command sent.
+    pub prediction: Prediction,
+    /// The obstacle that made the nominal fail, if it did.
+    pub limited_by: Option<usize>,
+    /// Not even braking passes the check (the state was already beyond what the previous command
+    /// guaranteed: a disturbance or a start in motion); the brake is sent anyway.
+    pub infeasible: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct Filter {
+    robot: scenario::Robot,
+    discs: [Disc; MAX_OBSTACLES],
+    n_discs: usize,
+    /// Per-wheel torque limit the filter plans with [N m].
+    pub limit: f64,
+    period: f64,
+    margin: f64,
+    substeps: u32,
+    bisections: u32,
+}
+
+impl Filter {
+    pub fn new(scenario: &scenario::Scenario) -> Self {
+        let mut discs = [Disc::default(); MAX_OBSTACLES];
+        for (d, o) in discs.iter_mut().zip(&scenario.obstacles) {
+            *d = Disc { centre: [o.x_m, o.y_m], radius: o.radius_m };
+        }
+        let s = &scenario.safe;
+        Self {
+            robot: scenario.robot,
+            discs,
+            n_discs: scenario.obstacles.len(),
+            limit: s.torque_limit_nm.min(scenario.actuator.torque_limit_nm),
+            period: 1.0 / scenario.timing.control_rate_hz,
+            margin: s.margin_m,
+            substeps: s.held_substeps,
+            bisections: s.blend_bisections,
+        }
+    }
+
+    pub fn discs(&self) -> &[Disc] {
+        &self.discs[..self.n_discs]
+    }
+
+    /// Least clearance of the segment `a -> b`, and the obstacle that sets it.
+    fn segment_clearance(&self, a: &State, b: &State) -> (f64, Option<usize>) {
+        let (dx, dy) = (b.x - a.x, b.y - a.y);
+        let len2 = dx * dx + dy * dy;
+        self.discs()
+            .iter()
+            .enumerate()
+            .map(|(i, d)| {
+                let (cx, cy) = (d.centre[0] - a.x, d.centre[1] - a.y);
+                let t = if len2 > 0.0 { ((cx * dx + cy * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+                ((cx - t * dx).hypot(cy - t * dy) - d.radius, Some(i))
+            })
+            .fold((f64::INFINITY, None), |a, b| if b.0 < a.0 { b } else { a })
+    }
+
+    /// Holds `torques` for one period from `s` (RK4 substeps), then brakes to rest.
+    ///
+    /// Over a substep of length `h` the path leaves the chord between its nodes by at most
+    /// `h^2 / 8 max|p''|`, with `|p''| <= |v_dot| + |v| |omega|`; the chords' clearance minus that
+    /// bounds the clearance over the whole period.
+    pub fn predict(&self, s: &State, torques: Torques) -> Prediction {
+        let h = self.period / self.substeps as f64;
+        let (v_dot, _) = accelerations_from_torques(&self.robot, torques);
+        let f = rigid_body(&self.robot, torques);
+        let (mut clearance, mut obstacle) = (f64::INFINITY, None);
+        let mut state = *s;
+        // |v| and |omega| are linear in time under a held torque: their largest values are at nodes.
+        let (mut fastest, mut fastest_turn) = (s.v.abs(), s.omega.abs());
+        for _ in 0..self.substeps {
+            let next = rk4(&state, h, &f);
+            let (c, i) = self.segment_clearance(&state, &next);
+            if c < clearance {
+                (clearance, obstacle) = (c, i);
+            }
+            fastest = fastest.max(next.v.abs());
+            fastest_turn = fastest_turn.max(next.omega.abs());
+            state = next;
+        }
+        let chord_gap = |v_dot: f64, v: f64, omega: f64| h * h / 8.0 * (v_dot.abs() + v * omega);
+        clearance -= chord_gap(v_dot, fastest, fastest_turn);
+        // The arc is exact. The next step's check of braking from here sees it through chords,
+        // so it gives up twice the chord gap of braking now: what it verifies then, passes then.
+        let arc = BrakeArc::new(&self.robot, &state, self.limit, self.period);
+        let (brake_v_dot, _) = accelerations_from_torques(
+            &self.robot,
+            brake_torques(&self.robot, state.v, state.omega, self.limit, self.period),
+        );
+        let next_allowance = 2.0 * chord_gap(brake_v_dot, state.v.abs(), state.omega.abs());
+        for (i, d) in self.discs().iter().enumerate() {
+            let c = arc.distance_to(d.centre) - d.radius - next_allowance;
+            if c < clearance {
+                (clearance, obstacle) = (c, Some(i));
+            }
+        }
+        Prediction { clearance, obstacle, end_of_period: state }
+    }
+
+    /// What a candidate must keep: the margin, or, if the robot was pushed inside it (a
+    /// disturbance, rounding, a start too close), no less than the last command guaranteed, so
+    /// that braking stays verified and any move away from the obstacle is accepted.
+    ///
+    /// [`ROUNDING_M`] below that: a robot resting on the margin computes its own clearance a few
+    /// ulps differently from one tick to the next, and would otherwise be refused even a turn in
+    /// place. Pressed against the margin for an hour at 330 Hz, that gives up 1.2 mm.
+    fn required(&self, guaranteed: f64) -> f64 {
+        self.margin.min(guaranteed) - ROUNDING_M
+    }
+
+    /// The command for state `s` given the nominal torques (scaled into the torque box first).
+    ///
+    /// Candidates, best first: the nominal; then the largest share of it blended with a verified
+    /// fallback. The fallback is the nominal's turn with braking along the path (a robot at rest
+    /// against the margin may still turn away) if that passes, else braking.
+    ///
+    /// `guaranteed` is the clearance the previous command's prediction guaranteed (infinite after
+    /// a reset).
+    pub fn filter(&self, s: &State, nominal: Torques, guaranteed: f64) -> Filtered {
+        let required = self.required(guaranteed);
+        let safe = |p: &Prediction| p.clearance >= required;
+        let nominal = nominal.scaled_within(self.limit);
+        let first = self.predict(s, nominal);
+        if safe(&first) {
+            return Filtered {
+                torques: nominal,
+                blend: 1.0,
+                prediction: first,
+                limited_by: None,
+                infeasible: false,
+            };
+        }
+        let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.period);
+        let (brake_v_dot, _) = accelerations_from_torques(&self.robot, brake);
+        let (_, turn) = accelerations_from_torques(&self.robot, nominal);
+        let turning = torques_from_accelerations(&self.robot, brake_v_dot, turn).scaled_within(self.limit);
+        let mut fallback = (turning, self.predict(s, turning));
+        if !safe(&fallback.1) {
+            fallback = (brake, self.predict(s, brake));
+        }
+        let infeasible = !safe(&fallback.1);
+        let base = fallback.0;
+        let blend = |share: f64| Torques {
+            left: share * nominal.left + (1.0 - share) * base.left,
+            right: share * nominal.right + (1.0 - share) * base.right,
+        };
+        let mut best = (0.0, fallback.1);
+        if !infeasible {
+            // Bisection between a verified share (lo) and a failed one (hi).
+            let (mut lo, mut hi) = (0.0, 1.0);
+            for _ in 0..self.bisections {
+                let mid = 0.5 * (lo + hi);
+                let p = self.predict(s, blend(mid));
+                if safe(&p) {
+                    lo = mid;
+                    best = (mid, p);
+                } else {
+                    hi = mid;
+                }
+            }
+        }
+        Filtered {
+            torques: blend(best.0).scaled_within(self.limit),
+            blend: best.0,
+            prediction: best.1,
+            limited_by: first.obstacle,
+            infeasible,
+        }
+    }
+}

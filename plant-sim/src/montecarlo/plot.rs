@@ -1,0 +1,187 @@
+//! The Monte Carlo figures: where each controller's runs started and how they ended, the
+//! distribution of the least clearance, and the share parked over time.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use plotters::prelude::*;
+
+use super::{DURATION_S, Outcome};
+use crate::plot::register_font;
+
+const FONT: &str = "sans-serif";
+/// Outcome colours: parked, penetrated, stuck, neither (tab10 green, red, orange, grey).
+const OUTCOMES: [(&str, RGBColor); 4] = [
+    ("parked", RGBColor(44, 160, 44)),
+    ("penetrated", RGBColor(214, 39, 40)),
+    ("stuck", RGBColor(255, 127, 14)),
+    ("not parked", RGBColor(127, 127, 127)),
+];
+const SERIES: [RGBColor; 4] =
+    [RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(31, 119, 180), RGBColor(255, 127, 14)];
+
+fn class(o: &Outcome) -> usize {
+    if o.penetration_m > 0.0 {
+        1
+    } else if o.stuck {
+        2
+    } else if o.parked {
+        0
+    } else {
+        3
+    }
+}
+
+fn controllers(outcomes: &[Outcome]) -> Vec<String> {
+    let mut names: Vec<String> = Vec::new();
+    for o in outcomes {
+        if !names.contains(&o.controller) {
+            names.push(o.controller.clone());
+        }
+    }
+    names
+}
+
+/// `outcomes.png`, `clearance.png` and `time-to-park.png` in `dir`.
+pub fn render(outcomes: &[Outcome], dir: &Path) -> Result<Vec<PathBuf>> {
+    register_font()?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let figures: [(&str, fn(&[Outcome], &Path) -> Result<()>); 3] = [
+        ("outcomes.png", outcome_map),
+        ("clearance.png", clearance_histogram),
+        ("time-to-park.png", time_to_park),
+    ];
+    figures
+        .into_iter()
+        .map(|(name, draw)| {
+            let file = dir.join(name);
+            draw(outcomes, &file).map(|()| file)
+        })
+        .collect()
+}
+
+/// Each run as a dot at its start position (goal at the origin), coloured by its outcome.
+fn outcome_map(outcomes: &[Outcome], file: &Path) -> Result<()> {
+    let names = controllers(outcomes);
+    let root = BitMapBackend::new(file, (560 * names.len() as u32, 600)).into_drawing_area();
+    root.fill(&WHITE)?;
+    for (area, name) in root.split_evenly((1, names.len())).iter().zip(&names) {
+        let runs: Vec<&Outcome> = outcomes.iter().filter(|o| &o.controller == name).collect();
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("{name}: outcome by start position"), (FONT, 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(-4.2..4.2, -4.2..4.2)?;
+        chart.configure_mesh().x_desc("start x [m]").y_desc("start y [m]").label_style((FONT, 14)).draw()?;
+        for (k, (label, color)) in OUTCOMES.iter().enumerate() {
+            let points: Vec<(f64, f64)> =
+                runs.iter().filter(|o| class(o) == k).map(|o| (o.start_x, o.start_y)).collect();
+            let n = points.len();
+            chart
+                .draw_series(points.into_iter().map(|p| Circle::new(p, 3, color.filled())))?
+                .label(format!("{label} ({n})"))
+                .legend(move |(x, y)| Circle::new((x + 8, y), 4, color.filled()));
+        }
+        chart.draw_series([Cross::new((0.0, 0.0), 8, BLACK.stroke_width(2))])?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 14))
+            .draw()?;
+    }
+    root.present().with_context(|| format!("writing {}", file.display()))
+}
+
+/// Histogram of each run's least clearance to an obstacle boundary (negative: inside).
+fn clearance_histogram(outcomes: &[Outcome], file: &Path) -> Result<()> {
+    let names = controllers(outcomes);
+    let (lo, hi, bins) = (-0.25, 0.5, 75);
+    let width = (hi - lo) / bins as f64;
+    let counts: Vec<Vec<usize>> = names
+        .iter()
+        .map(|name| {
+            let mut c = vec![0; bins];
+            for o in outcomes.iter().filter(|o| &o.controller == name) {
+                let k = ((o.min_clearance_m.clamp(lo, hi - 1e-9) - lo) / width) as usize;
+                c[k] += 1;
+            }
+            c
+        })
+        .collect();
+    let top = counts.iter().flatten().copied().max().unwrap_or(1) as f64 * 1.1;
+    let root = BitMapBackend::new(file, (900, 520)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Least clearance per run (negative: inside an obstacle)", (FONT, 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(lo..hi, 0.0..top)?;
+    chart
+        .configure_mesh()
+        .x_desc("least clearance [m], clamped to the axis")
+        .y_desc("runs")
+        .label_style((FONT, 14))
+        .draw()?;
+    chart.draw_series([Rectangle::new([(lo, 0.0), (0.0, top)], RGBColor(214, 39, 40).mix(0.08).filled())])?;
+    for (i, (name, c)) in names.iter().zip(&counts).enumerate() {
+        let color = SERIES[i % SERIES.len()];
+        let step: Vec<(f64, f64)> = c
+            .iter()
+            .enumerate()
+            .flat_map(|(k, &n)| [(lo + k as f64 * width, n as f64), (lo + (k + 1) as f64 * width, n as f64)])
+            .collect();
+        chart
+            .draw_series([PathElement::new(step, color.stroke_width(2))])?
+            .label(name.clone())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, 14))
+        .draw()?;
+    root.present().with_context(|| format!("writing {}", file.display()))
+}
+
+/// Share of runs within 5 cm of the goal by time `t` (first arrival).
+fn time_to_park(outcomes: &[Outcome], file: &Path) -> Result<()> {
+    let names = controllers(outcomes);
+    let root = BitMapBackend::new(file, (900, 520)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Time to reach 5 cm of the goal (CDF over runs)", (FONT, 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..DURATION_S, 0.0..100.0)?;
+    chart.configure_mesh().x_desc("t [s]").y_desc("runs within 5 cm [%]").label_style((FONT, 14)).draw()?;
+    for (i, name) in names.iter().enumerate() {
+        let runs: Vec<&Outcome> = outcomes.iter().filter(|o| &o.controller == name).collect();
+        let mut times: Vec<f64> = runs.iter().filter_map(|o| o.t_5cm_s).collect();
+        times.sort_by(f64::total_cmp);
+        let n = runs.len().max(1) as f64;
+        let mut points = vec![(0.0, 0.0)];
+        for (k, t) in times.iter().enumerate() {
+            points.push((*t, 100.0 * k as f64 / n));
+            points.push((*t, 100.0 * (k + 1) as f64 / n));
+        }
+        points.push((DURATION_S, 100.0 * times.len() as f64 / n));
+        let color = SERIES[i % SERIES.len()];
+        chart
+            .draw_series([PathElement::new(points, color.stroke_width(2))])?
+            .label(name.clone())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, 14))
+        .draw()?;
+    root.present().with_context(|| format!("writing {}", file.display()))
+}
