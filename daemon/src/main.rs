@@ -4,7 +4,6 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Parser;
-use controller::ControllerKind;
 use daemon::runtime::{self, Options};
 use ipc_types::messages::StopReason;
 use scenario::Scenario;

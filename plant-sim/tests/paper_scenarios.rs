@@ -123,3 +123,28 @@ fn simulation_scenario_clf_cbf_qp_after_four_seconds_statistically() {
     // nominal law does (about 0.2 m deep).
     assert!(c_max < 0.0 && c_min > -0.06, "leak outside the documented few cm: [{c_min}, {c_max}]");
 }
+
+/// The `safe` mode on both of the paper's scenarios: parks, never inside the margin, never above
+/// its torque limit. On the simulation scenario, where the paper's law comes to rest on the
+/// boundary, it goes around the obstacle.
+#[test]
+fn safe_mode_parks_on_both_paper_scenarios_with_clearance() {
+    for name in ["paper-sim.toml", "paper-experiment.toml"] {
+        let s = load(name);
+        let (records, summary) = run(&s, ControllerKind::Safe, 30.0);
+        let t5 = summary.t_reach_5cm_s.unwrap_or_else(|| panic!("{name}: never came within 5 cm"));
+        assert!(t5 < 10.0, "{name}: reached 5 cm only at {t5} s");
+        assert!(summary.final_rho < s.controller.arrival_radius_m, "{name}: final rho {}", summary.final_rho);
+        let least = summary.min_clearance_m[0];
+        assert!(least >= s.safe.margin_m - 1e-6, "{name}: clearance {least} inside the margin");
+        let limit = s.safe.torque_limit_nm.min(s.actuator.torque_limit_nm);
+        assert!(
+            records.iter().all(|r| r.tau_l.abs() <= limit && r.tau_r.abs() <= limit),
+            "{name}: over {limit} N m"
+        );
+        assert!(
+            records.iter().any(|r| r.region == controller::ActiveRegion::Around.name()),
+            "{name}: never went around the obstacle"
+        );
+    }
+}

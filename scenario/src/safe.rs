@@ -54,8 +54,8 @@ impl Default for Safe {
             heading_gain_per_s: 4.0,
             yaw_rate_gain_per_s: 20.0,
             block_entry_m: 0.1,
-            block_exit_m: 0.15,
-            circle_offset_m: 0.2,
+            block_exit_m: 0.12,
+            circle_offset_m: 0.15,
             circle_approach_m: 0.1,
             blocked_after_s: 0.1,
         }

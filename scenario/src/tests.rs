@@ -182,6 +182,6 @@ fn safe_speed_the_daemon_would_refuse_is_rejected() {
 
 #[test]
 fn safe_hysteresis_out_of_order_is_rejected() {
-    let text = GOOD.replace("block_exit_m = 0.15", "block_exit_m = 0.05");
+    let text = GOOD.replace("block_exit_m = 0.12", "block_exit_m = 0.05");
     assert_refused(&text, "safe.block_exit_m", "must exceed block_entry_m");
 }
