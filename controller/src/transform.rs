@@ -1,4 +1,4 @@
-//! eq:transform: accelerations `(u_v, u_omega)` to wheel torques, and the braking law.
+//! eq:transform: accelerations `(u_v, u_omega)` to wheel torques and back, and wheel speeds.
 
 /// Wheel torques [N m], in the paper's sign convention (eq:kinetics: `tau_l - tau_r` turns the
 /// robot towards positive `omega`).
@@ -37,13 +37,6 @@ pub fn torques_from_accelerations(robot: &scenario::Robot, u_v: f64, u_omega: f6
     let lin = robot.mass_kg * u_v;
     let rot = robot.inertia_kg_m2 / (2.0 * robot.axle_length_m) * u_omega;
     Torques { left: half_r * (lin + rot), right: half_r * (lin - rot) }
-}
-
-/// The braking law shared by the arrival hold, STOP and the plant's watchdog: drive `v` and
-/// `omega` to zero at `rate` [1/s], never with more than `torque_limit` per wheel. Zero torque is
-/// not a stop: an undamped robot coasts.
-pub fn brake(robot: &scenario::Robot, v: f64, omega: f64, rate: f64, torque_limit: f64) -> Torques {
-    torques_from_accelerations(robot, -rate * v, -rate * omega).scaled_within(torque_limit)
 }
 
 /// Wheel angular speeds [rad/s].

@@ -146,6 +146,10 @@ pub struct SafetyLoop {
     last_publish_ns: u64,
     seq: u64,
     counters: Counters,
+    /// How long after its pose's capture a TRACK command stays valid. A `safe` command is verified
+    /// for its hold only (the period plus `safe.hold_allowance_ms`): it expires there and the
+    /// plant brakes with the law the filter verified. The paper's modes keep `pose_max_age_ms`.
+    command_validity_ns: u64,
 }
 
 impl SafetyLoop {
@@ -171,6 +175,10 @@ impl SafetyLoop {
             last_publish_ns: 0,
             seq: 0,
             counters: Counters::default(),
+            command_validity_ns: match kind {
+                ControllerKind::Safe => (scenario.safe.hold_s(scenario.timing.control_rate_hz) * 1e9) as u64,
+                _ => ms_to_ns(scenario.daemon.pose_max_age_ms),
+            },
         }
     }
 
@@ -317,7 +325,7 @@ impl SafetyLoop {
             pose_capture_time_ns: pose.capture_time_ns,
             pose_publish_time_ns: pose.publish_time_ns,
             pose_receive_time_ns: received,
-            valid_until_ns: pose.capture_time_ns + self.p.pose_max_age_ns,
+            valid_until_ns: pose.capture_time_ns + self.command_validity_ns,
             tau_l: out.torques.left,
             tau_r: out.torques.right,
             h: out.diag.h,

@@ -7,7 +7,8 @@
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use controller::transform::{Torques, brake, wheel_speeds};
+use controller::safe::backup::brake_torques;
+use controller::transform::{Torques, wheel_speeds};
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, PlantState, TorqueCommand};
 use ipc_types::services::Ipc;
@@ -168,7 +169,8 @@ pub fn run(
     let tick_ns = (1e9 / p.rate_hz).round() as u64;
     let max_substep = scenario.timing.max_substep_s;
     // The braking law at the current velocities, within the motors' limits.
-    let brake_now = |s: &State| brake(&plant.robot, s.v, s.omega, p.brake_gain_per_s, p.brake_torque_nm);
+    let brake_now =
+        |s: &State| brake_torques(&plant.robot, s.v, s.omega, p.brake_torque_nm, tick_ns as f64 * 1e-9);
 
     let start_ns = monotonic_ns();
     // Feedback faults of the schedule (empty in production): `(start, end, kind)` absolute.

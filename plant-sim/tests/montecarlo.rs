@@ -1,16 +1,19 @@
-//! A fixed sample of the Monte Carlo family (seed 1, scenarios 0 to 99): the `safe` mode never
+//! A fixed sample of the Monte Carlo family (seed 2, scenarios 0 to 99; the mode's parameters
+//! were tuned on seed 1, so this sample is out of it): the `safe` mode never
 //! enters an obstacle, never asks for more torque than the motors have, and parks; the paper's
 //! law, on the same scenarios, does not.
 
 use plant_sim::montecarlo::{self, report};
 use scenario::{ControllerKind, Scenario};
 
+const SEED: u64 = 2;
+
 #[test]
 fn safe_mode_on_a_fixed_sample_of_100_scenarios() {
     let base = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-sim.toml")).unwrap();
-    let outcomes = montecarlo::run(&base, 1, 100, &[ControllerKind::ClfCbfQp, ControllerKind::Safe]);
+    let outcomes = montecarlo::run(&base, SEED, 100, &[ControllerKind::ClfCbfQp, ControllerKind::Safe]);
     let summaries = report::summarize(&outcomes);
-    println!("{}", report::markdown(&summaries, 1));
+    println!("{}", report::markdown(&summaries, SEED));
     let by = |k: ControllerKind| summaries.iter().find(|s| s.controller == k.name()).unwrap();
     let safe: Vec<_> = outcomes.iter().filter(|o| o.controller == ControllerKind::Safe.name()).collect();
     assert_eq!(safe.len(), 100);

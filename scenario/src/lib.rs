@@ -143,6 +143,31 @@ impl Scenario {
                 ),
             );
         }
+        if d.controller == ControllerKind::Safe {
+            // The filter verifies braking with its own torque limit; every fallback below it must
+            // brake at least as hard, and apply the small torques at the end of a stop.
+            let planned = self.safe.torque_limit_nm.min(self.actuator.torque_limit_nm);
+            let braking = self.plant.brake_torque_nm.min(self.actuator.torque_limit_nm);
+            if braking < planned {
+                return fail(
+                    "plant.brake_torque_nm",
+                    format!(
+                        "the safe mode plans with {planned} N m per wheel (safe.torque_limit_nm, actuator.torque_limit_nm) \
+                         and the plant must brake at least as hard, got {}",
+                        self.plant.brake_torque_nm
+                    ),
+                );
+            }
+            if self.actuator.dead_zone_nm > 0.0 {
+                return fail(
+                    "actuator.dead_zone_nm",
+                    format!(
+                        "the safe mode's braking ends with torques a dead zone drops; it needs 0, got {}",
+                        self.actuator.dead_zone_nm
+                    ),
+                );
+            }
+        }
         let frame_ms = 1e3 / self.timing.control_rate_hz;
         // A pose arrives a frame (plus the source's latency) after the last: a deadline shorter
         // than that is missed by every pose.

@@ -14,6 +14,10 @@ pub struct Safe {
     /// Distance [m] the predicted path keeps from every obstacle boundary: room for measurement
     /// noise, the command's transport latency and model error (the offline loop needs none).
     pub margin_m: f64,
+    /// A command is held at most one control period plus this [ms]: the daemon sets its
+    /// `valid_until` there, the plant brakes on its own after it, and the filter checks the
+    /// command over the whole hold. Covers the command's transport latency and jitter.
+    pub hold_allowance_ms: f64,
     /// RK4 substeps of the check of the held interval (one control period under the candidate).
     pub held_substeps: u32,
     /// Bisection steps on the blend of nominal and braking torques when the nominal fails the
@@ -47,6 +51,7 @@ impl Default for Safe {
         Self {
             torque_limit_nm: 1.0,
             margin_m: 0.01,
+            hold_allowance_ms: 3.0,
             held_substeps: 4,
             blend_bisections: 4,
             max_speed_mps: 1.0,
@@ -63,9 +68,18 @@ impl Default for Safe {
 }
 
 impl Safe {
+    /// The longest a command is held [s] at the control rate `rate_hz`.
+    pub fn hold_s(&self, rate_hz: f64) -> f64 {
+        1.0 / rate_hz + self.hold_allowance_ms * 1e-3
+    }
+
     pub(crate) fn validate(&self, s: &str) -> Check {
         positive(s, "torque_limit_nm", self.torque_limit_nm)?;
         non_negative(s, "margin_m", self.margin_m)?;
+        non_negative(s, "hold_allowance_ms", self.hold_allowance_ms)?;
+        require(self.hold_allowance_ms <= 100.0, s, "hold_allowance_ms", || {
+            format!("must be at most 100 ms, got {}", self.hold_allowance_ms)
+        })?;
         require((1..=64).contains(&self.held_substeps), s, "held_substeps", || {
             format!("must be 1 to 64, got {}", self.held_substeps)
         })?;

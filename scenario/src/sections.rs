@@ -256,9 +256,9 @@ pub struct Plant {
     /// No valid command for this long [ms] and the plant brakes on its own. Three missed
     /// control periods plus the daemon's pose deadline would still be well inside it.
     pub watchdog_timeout_ms: f64,
-    /// Rate [1/s] of the braking law `u = -k (v, omega)` on STOP, HOLD and watchdog.
-    pub brake_gain_per_s: f64,
-    /// Largest wheel torque the braking law uses [N m].
+    /// Wheel torque [N m] of the braking law on STOP, HOLD and watchdog: proportional
+    /// deceleration of `v` and `omega` with the larger wheel at this torque, which stops on a
+    /// circular arc (`controller::safe::backup`).
     pub brake_torque_nm: f64,
     /// A command published longer ago than this [ms] when it arrives is refused.
     pub command_max_age_ms: f64,
@@ -266,13 +266,7 @@ pub struct Plant {
 
 impl Default for Plant {
     fn default() -> Self {
-        Self {
-            rate_hz: 1000.0,
-            watchdog_timeout_ms: 50.0,
-            brake_gain_per_s: 10.0,
-            brake_torque_nm: 0.5,
-            command_max_age_ms: 20.0,
-        }
+        Self { rate_hz: 1000.0, watchdog_timeout_ms: 50.0, brake_torque_nm: 0.5, command_max_age_ms: 20.0 }
     }
 }
 
@@ -283,7 +277,6 @@ impl Plant {
             format!("must be <= 20000, got {}", self.rate_hz)
         })?;
         duration(s, "watchdog_timeout_ms", self.watchdog_timeout_ms, 1e6)?;
-        positive(s, "brake_gain_per_s", self.brake_gain_per_s)?;
         positive(s, "brake_torque_nm", self.brake_torque_nm)?;
         duration(s, "command_max_age_ms", self.command_max_age_ms, 1e6)
     }

@@ -96,18 +96,32 @@ impl Report {
     /// Whether the stalls explain a gap from `from_ns` to `to_ns` in a stream of period
     /// `period_ns` (no sample taken, or a wake-up that late): without stalls a sample comes every
     /// period, so the machine must have stood still for all of the gap but two periods (the
-    /// sample's own spacing and one of jitter), and for some time in any case.
+    /// sample's own spacing and one of jitter), less the probe's blind spots (see
+    /// [`Report::blind_ns`]), and for some time in any case.
     pub fn explains_gap(&self, from_ns: u64, to_ns: u64, period_ns: u64) -> bool {
-        let needed = to_ns.saturating_sub(from_ns).saturating_sub(2 * period_ns).max(1);
+        let needed = to_ns
+            .saturating_sub(from_ns)
+            .saturating_sub(2 * period_ns)
+            .saturating_sub(self.blind_ns(from_ns, to_ns))
+            .max(1);
         self.overlap_ns(from_ns, to_ns) >= needed
     }
 
     /// Whether the stalls explain a wake-up due at `due_ns` that came only at `woke_ns`: the
-    /// machine must have stood still for all of it but one period of the probe (a pause that
-    /// began inside the probe's sleep shows up to a period late).
+    /// machine must have stood still for all of it but the probe's blind spots.
     pub fn explains_late_wakeup(&self, due_ns: u64, woke_ns: u64) -> bool {
-        let needed = woke_ns.saturating_sub(due_ns).saturating_sub(self.config.period_ns).max(1);
+        let needed = woke_ns.saturating_sub(due_ns).saturating_sub(self.blind_ns(due_ns, woke_ns)).max(1);
         self.overlap_ns(due_ns, woke_ns) >= needed
+    }
+
+    /// What the probe cannot see inside `[from_ns, to_ns]`: a stall is recorded from the
+    /// deadline its thread missed, so one that began while the thread slept shows up to a period
+    /// late, once per record; and a pause shorter than the threshold is not recorded at all (one
+    /// more period). Measured here: an 11.2 ms late wake-up of the bridge inside two records of
+    /// 8.4 and 1.6 ms on one CPU, 0.6 ms apart.
+    pub fn blind_ns(&self, from_ns: u64, to_ns: u64) -> u64 {
+        let records = self.stalls.iter().filter(|s| s.from_ns < to_ns && s.to_ns > from_ns).count() as u64;
+        self.config.period_ns * (1 + records)
     }
 }
 
@@ -271,6 +285,29 @@ mod tests {
         assert_eq!(overlap_ns(&stalls, 15, 35), 5 + 5);
         assert_eq!(overlap_ns(&stalls, 0, 1000), 10 + 10 + 110, "overlapping stalls count once");
         assert_eq!(overlap_ns(&stalls, 150, 160), 10);
+    }
+
+    /// The bridge's late wake-ups of a main-job run (ns relative to the first): explained by
+    /// records with short gaps between them, not by a single stall far from them.
+    #[test]
+    fn late_wakeups_allow_a_period_per_record_and_one_more() {
+        let report = |stalls: Vec<Stall>| Report {
+            config: Config::default(),
+            fifo_applied: true,
+            from_ns: 0,
+            to_ns: u64::MAX,
+            wakeups: 0,
+            latency_p50_us: 0.0,
+            latency_p99_us: 0.0,
+            worst_latency_us: 0.0,
+            stalls,
+            stalls_not_kept: 0,
+        };
+        let r = report(vec![stall(575_179, 8_986_756), stall(9_575_179, 11_139_559)]);
+        assert!(r.explains_late_wakeup(0, 11_240_624), "11.2 ms late inside 8.4 + 1.6 ms of stalls");
+        assert!(!r.explains_late_wakeup(0, 16_000_000), "5 ms past the last stall is not the machine's");
+        assert!(!report(vec![]).explains_late_wakeup(0, 1_500_000), "no stall, no explanation");
+        assert_eq!(r.blind_ns(0, 11_240_624), 3 * Config::default().period_ns);
     }
 
     #[test]

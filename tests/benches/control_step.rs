@@ -6,7 +6,9 @@
 //!   torques);
 //! - `closed_form_qp`: Theorem 1 alone, on the QP rows the step built;
 //! - `clarabel_qp`: Clarabel solving the same QP from scratch (setup and solve), as a general
-//!   solver would be used in the loop.
+//!   solver would be used in the loop;
+//! - `safe_step`: the `safe` mode's whole step (route, nominal, filter with its held-interval
+//!   checks) on the states of its own 10 s run on the same scenario.
 //!
 //! Run: `cargo bench -p tests --bench control_step`.
 
@@ -22,6 +24,7 @@ use scenario::Scenario;
 struct Recorded {
     scenario: Scenario,
     states: Vec<Measurement>,
+    safe_states: Vec<Measurement>,
     /// The QP of each state that ran one (not the hold law): CLF row with gamma_f, CBF row.
     qps: Vec<(Row, Row)>,
 }
@@ -29,11 +32,14 @@ struct Recorded {
 fn record() -> Recorded {
     let scenario =
         Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-experiment.toml")).unwrap();
-    let records = plant_sim::offline::simulate(&scenario, ControllerKind::ClfCbfQp, 10.0);
-    let states: Vec<Measurement> = records
-        .iter()
-        .map(|r| Measurement { x: r.x, y: r.y, theta: r.theta, v: r.v, omega: r.omega })
-        .collect();
+    let states_of = |kind| -> Vec<Measurement> {
+        plant_sim::offline::simulate(&scenario, kind, 10.0)
+            .iter()
+            .map(|r| Measurement { x: r.x, y: r.y, theta: r.theta, v: r.v, omega: r.omega })
+            .collect()
+    };
+    let states = states_of(ControllerKind::ClfCbfQp);
+    let safe_states = states_of(ControllerKind::Safe);
     let mut controller = Controller::new(ControllerKind::ClfCbfQp, &scenario);
     let qps = states
         .iter()
@@ -44,7 +50,7 @@ fn record() -> Recorded {
             })
         })
         .collect();
-    Recorded { scenario, states, qps }
+    Recorded { scenario, states, safe_states, qps }
 }
 
 fn clarabel_solve(clf: Row, cbf: Row, m: f64) -> [f64; 4] {
@@ -73,6 +79,16 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             let mut controller = Controller::new(ControllerKind::ClfCbfQp, &rec.scenario);
             for s in &rec.states {
+                black_box(controller.step(black_box(s)));
+            }
+        })
+    });
+
+    group.throughput(Throughput::Elements(rec.safe_states.len() as u64));
+    group.bench_function("safe_step", |b| {
+        b.iter(|| {
+            let mut controller = Controller::new(ControllerKind::Safe, &rec.scenario);
+            for s in &rec.safe_states {
                 black_box(controller.step(black_box(s)));
             }
         })

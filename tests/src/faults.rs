@@ -22,7 +22,9 @@ pub struct Bounds {
     pub compute_budget_ns: u64,
     pub watchdog_ns: u64,
     pub tick_ns: u64,
-    pub brake_gain_per_s: f64,
+    /// Seconds of braking per unit of `max(|v|, |omega|)` with the larger wheel at the plant's
+    /// brake torque: `(r / 2)(m + I / 2R) / tau_b` bounds `max|tau(v, omega)| / tau_b`.
+    pub brake_s_per_speed: f64,
 }
 
 impl Bounds {
@@ -38,7 +40,10 @@ impl Bounds {
             compute_budget_ns: (s.daemon.compute_budget_us * 1e3) as u64,
             watchdog_ns: ms(s.plant.watchdog_timeout_ms),
             tick_ns: (1e9 / s.plant.rate_hz) as u64,
-            brake_gain_per_s: s.plant.brake_gain_per_s,
+            brake_s_per_speed: 0.5
+                * s.robot.wheel_radius_m
+                * (s.robot.mass_kg + s.robot.inertia_kg_m2 / (2.0 * s.robot.axle_length_m))
+                / s.plant.brake_torque_nm.min(s.actuator.torque_limit_nm),
         }
     }
 
@@ -59,10 +64,11 @@ impl Bounds {
         self.watchdog_ns + 2 * self.tick_ns
     }
 
-    /// The braking law `u = -k (v, omega)` brings `speed` below 1e-3 in `ln(speed / 1e-3) / k`,
-    /// plus 0.1 s for the detection and the threshold crossing.
+    /// The braking law (proportional deceleration, the larger wheel at the brake torque) stops
+    /// from `speed = max(|v|, |omega|)` within `brake_s_per_speed * speed`, plus a tick for the
+    /// last, plus 0.1 s for the detection and the threshold crossing.
     pub fn braking_ns(&self, speed: f64) -> u64 {
-        (((speed.max(1e-3) / 1e-3).ln() / self.brake_gain_per_s + 0.1) * 1e9) as u64
+        ((self.brake_s_per_speed * speed + 0.1) * 1e9) as u64 + self.tick_ns
     }
 }
 

@@ -6,12 +6,17 @@
 //! `omega / v` is constant and the robot stops on an exact circular arc (a segment if
 //! `omega0 = 0`, a point if `v0 = 0`). The torques are linear in `(v, omega)` (eq:transform), so
 //! they are constant too: a zero-order hold reproduces the braking exactly. `T_s` is the shortest
-//! stopping time with no wheel above the torque limit, and never shorter than one control period,
-//! so that a brake held for a whole period never reverses the robot.
+//! stopping time with no wheel above the torque limit, and never shorter than `hold`, the longest
+//! a command may be held (the control period plus the allowance after which the plant brakes on
+//! its own), so that a brake held that long never reverses the robot.
 //!
-//! Applied at every control tick (recomputed from the state it reached), the brake keeps the
-//! same torque while at least a period of braking remains, then in the last period the smaller
-//! torque that stops exactly at its end. [`BrakeArc`] is that whole sampled path, in closed form.
+//! Re-planned from the state it reached, every control period or every plant tick (both at most
+//! `hold`), the brake keeps the same torque while more than `hold` of braking remains, then
+//! decelerates at `|v| / hold` at most: the path stays on the same arc and its length is at most
+//! `|v| T_s / 2 + v_h hold` (`v_h = min(|v|, hold |v| / T_s)`, the speed at which the second phase
+//! begins; the tail decays geometrically and covers less than `v_h hold`). [`BrakeArc`] is that
+//! arc, and the bound shrinks by at least the distance driven in a period, so the arc from the
+//! next state lies on this one.
 
 use crate::math::wrap_to_pi;
 use crate::model::State;
@@ -23,9 +28,11 @@ pub fn full_torque_stop_time(robot: &scenario::Robot, v: f64, omega: f64, limit:
     torques_from_accelerations(robot, v, omega).max_abs() / limit
 }
 
-/// The brake's torques for the next held period of length `period`.
-pub fn brake_torques(robot: &scenario::Robot, v: f64, omega: f64, limit: f64, period: f64) -> Torques {
-    let t_s = full_torque_stop_time(robot, v, omega, limit).max(period);
+/// The braking law: the torques to hold for at most `hold` [s]. The `safe` mode's backup, STOP,
+/// HOLD and the plant's watchdog all brake with it, so the path the filter verifies is the path
+/// every fallback drives. Zero torque is not a stop: an undamped robot coasts.
+pub fn brake_torques(robot: &scenario::Robot, v: f64, omega: f64, limit: f64, hold: f64) -> Torques {
+    let t_s = full_torque_stop_time(robot, v, omega, limit).max(hold);
     torques_from_accelerations(robot, -v / t_s, -omega / t_s)
 }
 
@@ -41,25 +48,21 @@ pub struct BrakeArc {
 }
 
 impl BrakeArc {
-    pub fn new(robot: &scenario::Robot, s: &State, limit: f64, period: f64) -> Self {
+    pub fn new(robot: &scenario::Robot, s: &State, limit: f64, hold: f64) -> Self {
         let t_s = full_torque_stop_time(robot, s.v, s.omega, limit);
         let speed = s.v.abs();
-        let distance = if t_s <= period {
-            // One period of the smaller torque that stops exactly at its end.
-            0.5 * speed * period
-        } else {
-            // Whole periods at full torque while at least a period of braking remains, then the
-            // remainder `r` stretched to a period: the continuous path's tail `v_r r / 2` replaced
-            // by `v_r period / 2`.
-            let r = t_s - (t_s / period).floor() * period;
-            let v_r = speed * r / t_s;
-            0.5 * speed * t_s + 0.5 * v_r * (period - r)
-        };
+        let v_h = if t_s > hold { speed * hold / t_s } else { speed };
+        let distance = 0.5 * speed * t_s.max(0.0) + v_h * hold;
         let kappa = if s.v != 0.0 { s.omega / s.v } else { 0.0 };
         Self { start: [s.x, s.y], theta: s.theta, kappa, length: distance.copysign(s.v) }
     }
 
-    /// Where the robot comes to rest.
+    /// The length of the path [m] (an upper bound of the distance the brake drives).
+    pub fn length(&self) -> f64 {
+        self.length.abs()
+    }
+
+    /// Where the robot comes to rest, at the latest.
     pub fn end(&self) -> [f64; 2] {
         let (s0, c0) = self.theta.sin_cos();
         let turn = self.kappa * self.length;

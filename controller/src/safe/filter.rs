@@ -18,6 +18,11 @@ use crate::transform::{Torques, accelerations_from_torques, torques_from_acceler
 /// Allowance for rounding in the comparison with the required clearance [m].
 pub const ROUNDING_M: f64 = 1e-9;
 
+/// How far a path with `|p''| <= |v_dot| + |v| |omega|` leaves its chord over a step `h`.
+fn chord_gap(h: f64, v_dot: f64, v: f64, omega: f64) -> f64 {
+    h * h / 8.0 * (v_dot.abs() + v * omega)
+}
+
 /// An obstacle as the filter sees it: a disc the robot's centre must stay out of.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Disc {
@@ -32,10 +37,10 @@ impl Disc {
     }
 }
 
-/// The check of one candidate: the held period, then the brake to rest.
+/// The check of one candidate: the hold, then the brake to rest.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Prediction {
-    /// A lower bound of the clearance over the held period and the braking path [m].
+    /// A lower bound of the clearance over the hold and the braking paths after it [m].
     pub clearance: f64,
     /// The obstacle that bounds it.
     pub obstacle: Option<usize>,
@@ -65,6 +70,9 @@ pub struct Filter {
     /// Per-wheel torque limit the filter plans with [N m].
     pub limit: f64,
     period: f64,
+    /// The longest a command is held [s]: the period plus the allowance after which the plant
+    /// brakes on its own (the command's `valid_until`).
+    hold: f64,
     margin: f64,
     substeps: u32,
     bisections: u32,
@@ -83,6 +91,7 @@ impl Filter {
             n_discs: scenario.obstacles.len(),
             limit: s.torque_limit_nm.min(scenario.actuator.torque_limit_nm),
             period: 1.0 / scenario.timing.control_rate_hz,
+            hold: scenario.safe.hold_s(scenario.timing.control_rate_hz),
             margin: s.margin_m,
             substeps: s.held_substeps,
             bisections: s.blend_bisections,
@@ -108,46 +117,67 @@ impl Filter {
             .fold((f64::INFINITY, None), |a, b| if b.0 < a.0 { b } else { a })
     }
 
-    /// Holds `torques` for one period from `s` (RK4 substeps), then brakes to rest.
+    /// Holds `torques` from `s` for the period and on to the end of the hold (RK4 substeps), and
+    /// brakes to rest from both ends: from the end of the period is where the next step's brake
+    /// starts, from the end of the hold where the plant's own brake starts if no command follows.
     ///
     /// Over a substep of length `h` the path leaves the chord between its nodes by at most
     /// `h^2 / 8 max|p''|`, with `|p''| <= |v_dot| + |v| |omega|`; the chords' clearance minus that
-    /// bounds the clearance over the whole period.
+    /// bounds the clearance over the whole hold.
     pub fn predict(&self, s: &State, torques: Torques) -> Prediction {
-        let h = self.period / self.substeps as f64;
         let (v_dot, _) = accelerations_from_torques(&self.robot, torques);
         let f = rigid_body(&self.robot, torques);
-        let (mut clearance, mut obstacle) = (f64::INFINITY, None);
+        let mut lowest = (f64::INFINITY, None);
+        let mut keep = |c: (f64, Option<usize>)| {
+            if c.0 < lowest.0 {
+                lowest = c;
+            }
+        };
         let mut state = *s;
-        // |v| and |omega| are linear in time under a held torque: their largest values are at nodes.
-        let (mut fastest, mut fastest_turn) = (s.v.abs(), s.omega.abs());
-        for _ in 0..self.substeps {
-            let next = rk4(&state, h, &f);
-            let (c, i) = self.segment_clearance(&state, &next);
-            if c < clearance {
-                (clearance, obstacle) = (c, i);
+        let mut end_of_period = *s;
+        let extension = self.hold - self.period;
+        let more = (self.substeps as f64 * extension / self.period).ceil() as u32;
+        for (part, (duration, n)) in [(self.period, self.substeps), (extension, more)].into_iter().enumerate()
+        {
+            if n == 0 {
+                continue;
             }
-            fastest = fastest.max(next.v.abs());
-            fastest_turn = fastest_turn.max(next.omega.abs());
-            state = next;
-        }
-        let chord_gap = |v_dot: f64, v: f64, omega: f64| h * h / 8.0 * (v_dot.abs() + v * omega);
-        clearance -= chord_gap(v_dot, fastest, fastest_turn);
-        // The arc is exact. The next step's check of braking from here sees it through chords,
-        // so it gives up twice the chord gap of braking now: what it verifies then, passes then.
-        let arc = BrakeArc::new(&self.robot, &state, self.limit, self.period);
-        let (brake_v_dot, _) = accelerations_from_torques(
-            &self.robot,
-            brake_torques(&self.robot, state.v, state.omega, self.limit, self.period),
-        );
-        let next_allowance = 2.0 * chord_gap(brake_v_dot, state.v.abs(), state.omega.abs());
-        for (i, d) in self.discs().iter().enumerate() {
-            let c = arc.distance_to(d.centre) - d.radius - next_allowance;
-            if c < clearance {
-                (clearance, obstacle) = (c, Some(i));
+            let h = duration / n as f64;
+            // |v| and |omega| are linear in time under a held torque: largest at a node.
+            let (mut fastest, mut fastest_turn) = (state.v.abs(), state.omega.abs());
+            let mut chords = (f64::INFINITY, None);
+            for _ in 0..n {
+                let next = rk4(&state, h, &f);
+                let c = self.segment_clearance(&state, &next);
+                if c.0 < chords.0 {
+                    chords = c;
+                }
+                fastest = fastest.max(next.v.abs());
+                fastest_turn = fastest_turn.max(next.omega.abs());
+                state = next;
+            }
+            keep((chords.0 - chord_gap(h, v_dot, fastest, fastest_turn), chords.1));
+            keep(self.brake_clearance(&state, h));
+            if part == 0 {
+                end_of_period = state;
             }
         }
-        Prediction { clearance, obstacle, end_of_period: state }
+        Prediction { clearance: lowest.0, obstacle: lowest.1, end_of_period }
+    }
+
+    /// The clearance of the brake's arc from `s`. The arc is exact; the next step's check of
+    /// braking from here sees it through chords of length `h`, so it gives up twice their gap:
+    /// what is verified now, passes then.
+    fn brake_clearance(&self, s: &State, h: f64) -> (f64, Option<usize>) {
+        let arc = BrakeArc::new(&self.robot, s, self.limit, self.hold);
+        let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
+        let (brake_v_dot, _) = accelerations_from_torques(&self.robot, brake);
+        let allowance = 2.0 * chord_gap(h, brake_v_dot, s.v.abs(), s.omega.abs());
+        self.discs()
+            .iter()
+            .enumerate()
+            .map(|(i, d)| (arc.distance_to(d.centre) - d.radius - allowance, Some(i)))
+            .fold((f64::INFINITY, None), |a, b| if b.0 < a.0 { b } else { a })
     }
 
     /// What a candidate must keep: the margin, or, if the robot was pushed inside it (a
@@ -157,8 +187,12 @@ impl Filter {
     /// [`ROUNDING_M`] below that: a robot resting on the margin computes its own clearance a few
     /// ulps differently from one tick to the next, and would otherwise be refused even a turn in
     /// place. Pressed against the margin for an hour at 330 Hz, that gives up 1.2 mm.
+    ///
+    /// Never below half the margin: in the real system measurement noise moves the robot's
+    /// apparent clearance from tick to tick, and a guarantee that followed each unlucky sample
+    /// down would erode without limit.
     fn required(&self, guaranteed: f64) -> f64 {
-        self.margin.min(guaranteed) - ROUNDING_M
+        self.margin.min(guaranteed.max(0.5 * self.margin)) - ROUNDING_M
     }
 
     /// The command for state `s` given the nominal torques (scaled into the torque box first).
@@ -172,6 +206,18 @@ impl Filter {
     pub fn filter(&self, s: &State, nominal: Torques, guaranteed: f64) -> Filtered {
         let required = self.required(guaranteed);
         let safe = |p: &Prediction| p.clearance >= required;
+        let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
+        if !nominal.is_finite() {
+            // Nothing to blend: a non-finite share of anything is not a torque.
+            let p = self.predict(s, brake);
+            return Filtered {
+                torques: brake,
+                blend: 0.0,
+                prediction: p,
+                limited_by: p.obstacle,
+                infeasible: !safe(&p),
+            };
+        }
         let nominal = nominal.scaled_within(self.limit);
         let first = self.predict(s, nominal);
         if safe(&first) {
@@ -183,7 +229,6 @@ impl Filter {
                 infeasible: false,
             };
         }
-        let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.period);
         let (brake_v_dot, _) = accelerations_from_torques(&self.robot, brake);
         let (_, turn) = accelerations_from_torques(&self.robot, nominal);
         let turning = torques_from_accelerations(&self.robot, brake_v_dot, turn).scaled_within(self.limit);

@@ -78,8 +78,12 @@ impl Router {
             }
             Route::Around { obstacle, side } => {
                 if passes(p, goal, &discs[obstacle]) > q.block_exit_m {
-                    // Past this one; whatever blocks the way now is gone around in turn.
-                    self.enter(p, goal, discs, first_blocking(p, goal, discs, q.block_entry_m))
+                    // Past this one; whatever blocks the way now is gone around in turn, on the
+                    // same side: choosing afresh sends a robot back and forth along a wall.
+                    match first_blocking(p, goal, discs, q.block_entry_m) {
+                        Some(next) => Route::Around { obstacle: next, side },
+                        None => Route::Direct,
+                    }
                 } else {
                     // Follow whichever circle the robot is deepest inside, on the same side: the
                     // outer boundary of overlapping circles.

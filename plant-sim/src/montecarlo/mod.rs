@@ -62,7 +62,11 @@ pub fn draw(base: &Scenario, seed: u64, index: u64) -> Scenario {
     s.initial =
         InitialState { x_m: start[0], y_m: start[1], theta_rad: heading, v_mps: 0.0, omega_radps: 0.0 };
     s.obstacles = obstacles;
-    s.actuator.torque_limit_nm = rng.random_range(0.2..1.0);
+    // The motors' limit, which the safe mode plans with and the plant's own brake uses.
+    let limit = rng.random_range(0.2..1.0);
+    s.actuator.torque_limit_nm = limit;
+    s.safe.torque_limit_nm = limit;
+    s.plant.brake_torque_nm = limit;
     s
 }
 
@@ -81,6 +85,8 @@ pub struct Outcome {
     /// Least distance from the robot's centre to an obstacle boundary [m]; negative inside.
     pub min_clearance_m: f64,
     pub penetration_m: f64,
+    /// The robot came closer to a boundary than the `safe` mode's margin (`safe.margin_m`).
+    pub entered_margin: bool,
     pub stuck: bool,
     pub t_5cm_s: Option<f64>,
     /// Largest commanded wheel torque [N m].
@@ -90,8 +96,9 @@ pub struct Outcome {
     /// `safe`: ticks the backup limited the command, and ticks not even braking passed the check.
     pub backup_ticks: usize,
     pub infeasible_ticks: usize,
+    /// This run's median and 99th percentile of the per-step compute time [ns].
     pub step_p50_ns: u32,
-    pub step_max_ns: u32,
+    pub step_p99_ns: u32,
 }
 
 /// The metrics of one run.
@@ -119,6 +126,7 @@ pub fn outcome(
         final_rho: last.rho,
         min_clearance_m: min_clearance,
         penetration_m: (-min_clearance).max(0.0),
+        entered_margin: min_clearance < s.safe.margin_m - 1e-6,
         stuck: stuck(records, s.timing.control_rate_hz),
         t_5cm_s: records.iter().find(|r| r.rho < PARKED_M).map(|r| r.t),
         peak_torque_nm: records.iter().map(|r| r.tau_l.abs().max(r.tau_r.abs())).fold(0.0, f64::max),
@@ -126,7 +134,7 @@ pub fn outcome(
         backup_ticks: records.iter().filter(|r| r.region == ActiveRegion::Backup.name()).count(),
         infeasible_ticks: records.iter().filter(|r| r.backup_infeasible).count(),
         step_p50_ns: sorted[sorted.len() / 2],
-        step_max_ns: *sorted.last().expect("ticks"),
+        step_p99_ns: sorted[(sorted.len() * 99 / 100).min(sorted.len() - 1)],
     }
 }
 

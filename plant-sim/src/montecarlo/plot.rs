@@ -13,7 +13,7 @@ const FONT: &str = "sans-serif";
 /// Outcome colours: parked, penetrated, stuck, neither (tab10 green, red, orange, grey).
 const OUTCOMES: [(&str, RGBColor); 4] = [
     ("parked", RGBColor(44, 160, 44)),
-    ("penetrated", RGBColor(214, 39, 40)),
+    ("penetrated (parked or not)", RGBColor(214, 39, 40)),
     ("stuck", RGBColor(255, 127, 14)),
     ("not parked", RGBColor(127, 127, 127)),
 ];

@@ -20,6 +20,8 @@ pub struct Summary {
     pub depth_p50_m: f64,
     pub depth_p90_m: f64,
     pub depth_max_m: f64,
+    /// Runs that came closer to a boundary than the `safe` margin (1e-6 m of rounding allowed).
+    pub entered_margin_pct: f64,
     pub stuck_pct: f64,
     /// Time to 5 cm over the runs that got there [s].
     pub t_5cm_p50_s: Option<f64>,
@@ -32,9 +34,10 @@ pub struct Summary {
     /// failed the check at least once.
     pub backup_used_pct: f64,
     pub backup_infeasible_pct: f64,
-    /// Per-step compute time: median of the runs' medians and largest of the runs' maxima [us].
+    /// Per-step compute time: median over the runs of each run's median and of each run's 99th
+    /// percentile [us] (wall time, so a step the machine paused shows in the tail).
     pub step_p50_us: f64,
-    pub step_max_us: f64,
+    pub step_p99_us: f64,
 }
 
 /// The `q` quantile (nearest rank) of `values`; `None` when empty.
@@ -70,6 +73,7 @@ pub fn summarize(outcomes: &[Outcome]) -> Vec<Summary> {
             let mut times: Vec<f64> = runs.iter().filter_map(|o| o.t_5cm_s).collect();
             let mut peaks: Vec<f64> = runs.iter().map(|o| o.peak_torque_nm).collect();
             let mut steps: Vec<f64> = runs.iter().map(|o| o.step_p50_ns as f64 / 1e3).collect();
+            let mut tails: Vec<f64> = runs.iter().map(|o| o.step_p99_ns as f64 / 1e3).collect();
             Summary {
                 controller: name.to_string(),
                 scenarios: n,
@@ -78,6 +82,7 @@ pub fn summarize(outcomes: &[Outcome]) -> Vec<Summary> {
                 depth_p50_m: quantile(&mut depths, 0.5).unwrap_or(0.0),
                 depth_p90_m: quantile(&mut depths, 0.9).unwrap_or(0.0),
                 depth_max_m: quantile(&mut depths, 1.0).unwrap_or(0.0),
+                entered_margin_pct: pct(count(&|o| o.entered_margin), n),
                 stuck_pct: pct(count(&|o| o.stuck), n),
                 t_5cm_p50_s: quantile(&mut times, 0.5),
                 t_5cm_p90_s: quantile(&mut times, 0.9),
@@ -87,7 +92,7 @@ pub fn summarize(outcomes: &[Outcome]) -> Vec<Summary> {
                 backup_used_pct: pct(count(&|o| o.backup_ticks > 0), n),
                 backup_infeasible_pct: pct(count(&|o| o.infeasible_ticks > 0), n),
                 step_p50_us: quantile(&mut steps, 0.5).unwrap_or(0.0),
-                step_max_us: runs.iter().map(|o| o.step_max_ns as f64 / 1e3).fold(0.0, f64::max),
+                step_p99_us: quantile(&mut tails, 0.5).unwrap_or(0.0),
             }
         })
         .collect()
@@ -114,6 +119,7 @@ pub fn markdown(summaries: &[Summary], seed: u64) -> String {
         ("depth p50 / p90 / max", &|x| {
             format!("{:.3} / {:.3} / {:.3} m", x.depth_p50_m, x.depth_p90_m, x.depth_max_m)
         }),
+        ("inside the safe mode's margin", &|x| format!("{:.1}%", x.entered_margin_pct)),
         ("stuck at a boundary (5 mm for 2 s)", &|x| format!("{:.1}%", x.stuck_pct)),
         ("time to 5 cm p50", &|x| opt(x.t_5cm_p50_s)),
         ("time to 5 cm p90", &|x| opt(x.t_5cm_p90_s)),
@@ -123,8 +129,9 @@ pub fn markdown(summaries: &[Summary], seed: u64) -> String {
         }),
         ("backup limited a command", &|x| format!("{:.1}% of runs", x.backup_used_pct)),
         ("braking failed the check", &|x| format!("{:.1}% of runs", x.backup_infeasible_pct)),
-        ("compute per step p50 (median of runs)", &|x| format!("{:.2} us", x.step_p50_us)),
-        ("compute per step, largest", &|x| format!("{:.1} us", x.step_max_us)),
+        ("compute per step p50 / p99 (median over runs)", &|x| {
+            format!("{:.2} / {:.2} us", x.step_p50_us, x.step_p99_us)
+        }),
         ("scenarios", &|x| x.scenarios.to_string()),
     ];
     for (label, f) in rows {
