@@ -158,6 +158,16 @@ impl Scenario {
                     ),
                 );
             }
+            let hold_ms = self.safe.hold_s(self.timing.control_rate_hz) * 1e3;
+            if hold_ms > d.pose_max_age_ms {
+                return fail(
+                    "safe.hold_allowance_ms",
+                    format!(
+                        "a command's hold ({hold_ms:.3} ms: a period plus this) must end within daemon.pose_max_age_ms ({}), got {}",
+                        d.pose_max_age_ms, self.safe.hold_allowance_ms
+                    ),
+                );
+            }
             if self.actuator.dead_zone_nm > 0.0 {
                 return fail(
                     "actuator.dead_zone_nm",

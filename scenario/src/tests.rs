@@ -185,3 +185,21 @@ fn safe_hysteresis_out_of_order_is_rejected() {
     let text = GOOD.replace("block_exit_m = 0.12", "block_exit_m = 0.05");
     assert_refused(&text, "safe.block_exit_m", "must exceed block_entry_m");
 }
+
+#[test]
+fn safe_hold_past_the_pose_age_is_rejected() {
+    let text = GOOD.replace("hold_allowance_ms = 3.0", "hold_allowance_ms = 30.0");
+    assert_refused(&text, "safe.hold_allowance_ms", "must end within daemon.pose_max_age_ms");
+}
+
+#[test]
+fn safe_with_a_weaker_plant_brake_is_rejected() {
+    let text = GOOD.replace("brake_torque_nm = 0.5 ", "brake_torque_nm = 0.2 ");
+    assert_refused(&text, "plant.brake_torque_nm", "must brake at least as hard");
+}
+
+#[test]
+fn safe_with_a_dead_zone_is_rejected() {
+    let text = GOOD.replace("dead_zone_nm = 0.0", "dead_zone_nm = 0.01");
+    assert_refused(&text, "actuator.dead_zone_nm", "needs 0");
+}

@@ -19,6 +19,9 @@ pub struct Bounds {
     pub max_consecutive_rejections: u64,
     pub feedback_max_age_ns: u64,
     pub pose_max_age_ns: u64,
+    /// How long a TRACK stays valid after its pose's capture: the `safe` mode's hold (a period
+    /// plus `safe.hold_allowance_ms`), or `pose_max_age_ms` for the paper's modes.
+    pub command_validity_ns: u64,
     pub compute_budget_ns: u64,
     pub watchdog_ns: u64,
     pub tick_ns: u64,
@@ -37,6 +40,10 @@ impl Bounds {
             max_consecutive_rejections: s.daemon.max_consecutive_rejections as u64,
             feedback_max_age_ns: ms(s.daemon.feedback_max_age_ms),
             pose_max_age_ns: ms(s.daemon.pose_max_age_ms),
+            command_validity_ns: match s.daemon.controller {
+                scenario::ControllerKind::Safe => (s.safe.hold_s(s.timing.control_rate_hz) * 1e9) as u64,
+                _ => ms(s.daemon.pose_max_age_ms),
+            },
             compute_budget_ns: (s.daemon.compute_budget_us * 1e3) as u64,
             watchdog_ns: ms(s.plant.watchdog_timeout_ms),
             tick_ns: (1e9 / s.plant.rate_hz) as u64,

@@ -639,7 +639,7 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
     let reaction = check_reaction("signal", from_ns, stop_ns, bound, &rec.stalls);
     // Nothing acted on a pose older than the maximum age (taken no older than that, and at
     // most the compute budget later, else it would have been replaced by STOP), and no TRACK
-    // was valid past it.
+    // was valid past its hold (which is within the maximum age).
     assert!(
         cmds.iter()
             .filter(|c| is_acting(c))
@@ -649,8 +649,9 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
     assert!(
         cmds.iter()
             .filter(|c| c.mode == CommandMode::Track as u8)
-            .all(|c| c.valid_until_ns == c.pose_capture_time_ns + b.pose_max_age_ns),
-        "a TRACK valid past its pose's maximum age"
+            .all(|c| c.valid_until_ns == c.pose_capture_time_ns + b.command_validity_ns
+                && b.command_validity_ns <= b.pose_max_age_ns),
+        "a TRACK valid past its hold or its pose's maximum age"
     );
     // And what the plant applied: never a TRACK past its validity (to the plant's tick).
     let by_seq: HashMap<u64, &TorqueCommand> = cmds.iter().map(|c| (c.seq, c)).collect();
