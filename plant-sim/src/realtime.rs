@@ -168,9 +168,10 @@ pub fn run(
     let watchdog_ns = (p.watchdog_timeout_ms * 1e6) as u64;
     let tick_ns = (1e9 / p.rate_hz).round() as u64;
     let max_substep = scenario.timing.max_substep_s;
-    // The braking law at the current velocities, within the motors' limits.
-    let brake_now =
-        |s: &State| brake_torques(&plant.robot, s.v, s.omega, p.brake_torque_nm, tick_ns as f64 * 1e-9);
+    // The braking law at the current velocities, planned within the motors' limit: a wheel the
+    // motor clipped alone would bend the path off the arc the controller verified.
+    let brake_limit = p.brake_torque_nm.min(scenario.actuator.torque_limit_nm);
+    let brake_now = |s: &State| brake_torques(&plant.robot, s.v, s.omega, brake_limit, tick_ns as f64 * 1e-9);
 
     let start_ns = monotonic_ns();
     // Feedback faults of the schedule (empty in production): `(start, end, kind)` absolute.

@@ -168,6 +168,50 @@ impl Scenario {
                     ),
                 );
             }
+            if self.plant.brake_torque_nm > self.actuator.torque_limit_nm {
+                return fail(
+                    "plant.brake_torque_nm",
+                    format!(
+                        "the safe mode's brake must be within actuator.torque_limit_nm ({}): a wheel the motor \
+                         clips alone leaves the verified arc, got {}",
+                        self.actuator.torque_limit_nm, self.plant.brake_torque_nm
+                    ),
+                );
+            }
+            if 1.0 / self.plant.rate_hz > hold_ms * 1e-3 {
+                return fail(
+                    "plant.rate_hz",
+                    format!(
+                        "the plant's tick must not exceed the safe mode's hold ({hold_ms:.3} ms), got {} Hz",
+                        self.plant.rate_hz
+                    ),
+                );
+            }
+            if self.actuator.viscous_friction_nms > 0.0 {
+                return fail(
+                    "actuator.viscous_friction_nms",
+                    format!(
+                        "friction bends the safe mode's braking off its verified arc; it needs 0, got {}",
+                        self.actuator.viscous_friction_nms
+                    ),
+                );
+            }
+            for (what, key, x, y) in [
+                ("start", "initial", self.initial.x_m, self.initial.y_m),
+                ("goal", "goal", self.goal.x_m, self.goal.y_m),
+            ] {
+                let near = |o: &&Obstacle| (x - o.x_m).hypot(y - o.y_m) < o.radius_m + self.safe.margin_m;
+                if let Some((i, o)) = self.obstacles.iter().enumerate().find(|(_, o)| near(o)) {
+                    return fail(
+                        key,
+                        format!(
+                            "the {what} ({x}, {y}) is within safe.margin_m ({} m) of obstacles[{i}] (radius {} m): \
+                             the safe mode would not move",
+                            self.safe.margin_m, o.radius_m
+                        ),
+                    );
+                }
+            }
             if self.actuator.dead_zone_nm > 0.0 {
                 return fail(
                     "actuator.dead_zone_nm",

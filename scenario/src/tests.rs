@@ -203,3 +203,22 @@ fn safe_with_a_dead_zone_is_rejected() {
     let text = GOOD.replace("dead_zone_nm = 0.0", "dead_zone_nm = 0.01");
     assert_refused(&text, "actuator.dead_zone_nm", "needs 0");
 }
+
+#[test]
+fn safe_with_friction_is_rejected() {
+    let text = GOOD.replace("viscous_friction_nms = 0.0", "viscous_friction_nms = 0.001");
+    assert_refused(&text, "actuator.viscous_friction_nms", "needs 0");
+}
+
+#[test]
+fn safe_brake_above_the_motor_limit_is_rejected() {
+    let text = GOOD.replace("brake_torque_nm = 0.5 ", "brake_torque_nm = 0.8 ");
+    assert_refused(&text, "plant.brake_torque_nm", "within actuator.torque_limit_nm");
+}
+
+#[test]
+fn safe_start_within_the_margin_is_rejected() {
+    // The obstacle at (-0.6, 0.4), radius 0.2: a start 5 mm off its boundary.
+    let text = GOOD.replace("x_m = -1.08\ny_m = 1.37", "x_m = -0.395\ny_m = 0.4");
+    assert_refused(&text, "initial", "within safe.margin_m");
+}

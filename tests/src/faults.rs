@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use daemon::telemetry::{MissWindow, read_misses};
-use ipc_types::messages::{CommandMode, PlantState, TorqueCommand};
+use ipc_types::messages::{CommandMode, PlantMode, PlantState, TorqueCommand};
 use scenario::Scenario;
 use stall_probe::Report;
 
@@ -198,6 +198,32 @@ pub fn last_acted_capture_before(cmds: &[TorqueCommand], t_ns: u64) -> Option<u6
 }
 
 /// Speed (max of |v|, |omega|) at the last truth sample before `t_ns`.
+/// Where the plant began to brake on its own after `after_ns` (its TRACK expired, or its
+/// watchdog tripped), and, if it was the expiry, a check that it came within a tick of the last
+/// TRACK's validity. A `safe` command is valid for its hold only, so it expires long before the
+/// watchdog trips.
+pub fn own_braking_start(rec: &Recording, after_ns: u64, b: &Bounds) -> u64 {
+    let braking = rec
+        .feedback
+        .iter()
+        .map(|(_, f)| f)
+        .filter(|f| f.time_ns > after_ns)
+        .find(|f| f.plant_mode == PlantMode::Expired as u8 || f.plant_mode == PlantMode::Watchdog as u8)
+        .expect("the plant never braked on its own");
+    if braking.plant_mode == PlantMode::Expired as u8 {
+        let last_valid = rec
+            .commands
+            .iter()
+            .map(|(_, c)| c)
+            .filter(|c| c.mode == CommandMode::Track as u8)
+            .map(|c| c.valid_until_ns)
+            .max()
+            .expect("no TRACK");
+        check_reaction("expiry", last_valid, braking.time_ns, b.tick_ns, &rec.stalls);
+    }
+    braking.time_ns
+}
+
 pub fn speed_at(rec: &Recording, t_ns: u64) -> f64 {
     rec.truth.iter().rev().find(|(_, t)| t.time_ns <= t_ns).map_or(0.0, |(_, t)| t.v.abs().max(t.omega.abs()))
 }

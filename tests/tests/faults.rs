@@ -563,8 +563,9 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
         }
     }
     let cmds = commands(&rec);
-    // (from, to, bound): the reaction runs from `from` to `to`.
-    let (from_ns, stop_ns, bound) = match target {
+    // (from, to, bound, braking): the reaction runs from `from` to `to`; the robot brakes from
+    // `braking`.
+    let (from_ns, stop_ns, bound, braking_ns) = match target {
         Target::Bridge if sig == libc::SIGTERM => {
             // A clean stop announces the end of the stream in the next frame's slot: STOP within
             // two frames (that slot, and one of wake-ups) of the last pose published.
@@ -578,13 +579,13 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 .unwrap();
             let stop = first_stop_for(&cmds, last_pose, StopReason::SourceEnded)
                 .expect("the clean stop was not announced");
-            (last_pose, stop.publish_time_ns, 2 * b.frame_ns)
+            (last_pose, stop.publish_time_ns, 2 * b.frame_ns, stop.publish_time_ns)
         }
         Target::Bridge => {
             // Measured from the last pose the daemon acted on.
             let last_good = last_acted_capture_before(&cmds, signalled_ns + b.frame_ns).unwrap();
             let stop = first_stop_after(&cmds, last_good).expect("no STOP");
-            (last_good, stop.publish_time_ns, b.pose_deadline_ns + b.frame_ns)
+            (last_good, stop.publish_time_ns, b.pose_deadline_ns + b.frame_ns, stop.publish_time_ns)
         }
         Target::Daemon => {
             let fb: Vec<_> =
@@ -600,7 +601,7 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 assert_eq!(last.stop_reason, StopReason::Shutdown as u8);
                 let braking =
                     fb.iter().find(|f| f.plant_mode == PlantMode::Brake as u8).expect("plant never braked");
-                (signalled_ns, braking.time_ns, b.pose_deadline_ns + b.frame_ns)
+                (signalled_ns, braking.time_ns, b.pose_deadline_ns + b.frame_ns, braking.time_ns)
             } else {
                 let tripped =
                     fb.iter().find(|f| f.plant_mode == PlantMode::Watchdog as u8).expect("no watchdog");
@@ -619,7 +620,8 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                         "the daemon's own stall is not a missed deadline: {misses:?}"
                     );
                 }
-                (tripped.last_command_receive_ns, tripped.time_ns, b.watchdog_stop_ns())
+                let braking_ns = own_braking_start(&rec, signalled_ns, &b);
+                (tripped.last_command_receive_ns, tripped.time_ns, b.watchdog_stop_ns(), braking_ns)
             }
         }
         Target::Plant => {
@@ -633,7 +635,7 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 .unwrap();
             let stop =
                 first_stop_for(&cmds, last_fb, StopReason::FeedbackStale).expect("no feedback-stale STOP");
-            (last_fb, stop.publish_time_ns, b.feedback_stop_ns())
+            (last_fb, stop.publish_time_ns, b.feedback_stop_ns(), stop.publish_time_ns)
         }
     };
     let reaction = check_reaction("signal", from_ns, stop_ns, bound, &rec.stalls);
@@ -665,11 +667,11 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
     }
     let mut rest_ms = f64::NAN;
     if target != Target::Plant && resume_after.is_none() {
-        let speed = speed_at(&rec, stop_ns);
+        let speed = speed_at(&rec, braking_ns);
         assert!(speed > 0.05, "the robot was not moving ({speed})");
-        let rest = at_rest_from(&rec, stop_ns).expect("never at rest");
-        check_reaction("at rest", stop_ns, rest, b.braking_ns(speed), &rec.stalls);
-        rest_ms = (rest - stop_ns) as f64 * 1e-6;
+        let rest = at_rest_from(&rec, braking_ns).expect("never at rest");
+        check_reaction("at rest", braking_ns, rest, b.braking_ns(speed), &rec.stalls);
+        rest_ms = (rest - braking_ns) as f64 * 1e-6;
     }
     if resume_after.is_some() {
         let resumed = first_acting_after(&cmds, stop_ns).expect("never resumed after SIGCONT");

@@ -5,7 +5,9 @@ use std::time::Duration;
 
 use ipc_types::messages::{CommandMode, PlantMode};
 use scenario::Scenario;
-use tests::faults::{Bounds, at_rest_from, check_reaction, commands, first_stop_after};
+use tests::faults::{
+    Bounds, at_rest_from, check_reaction, commands, first_stop_after, own_braking_start, speed_at,
+};
 use tests::system::{Harness, bins, report, serial, workspace};
 
 fn experiment() -> (std::path::PathBuf, Scenario) {
@@ -156,16 +158,13 @@ fn killing_the_daemon_trips_the_plant_watchdog_within_its_timeout() {
     println!("watchdog braked {:.3} ms after the last command (bound {:.3} ms)", ms(silent), ms(bound));
     assert!(silent >= (s.plant.watchdog_timeout_ms * 1e6) as u64, "tripped early");
 
-    let speed = rec
-        .truth
-        .iter()
-        .rev()
-        .find(|(_, t)| t.time_ns <= tripped.time_ns)
-        .map(|(_, t)| t.v.abs().max(t.omega.abs()))
-        .unwrap();
+    // The last TRACK expired before the watchdog tripped: the robot brakes from there.
+    let b = Bounds::of(&s);
+    let braking = own_braking_start(&rec, tripped.last_command_receive_ns, &b);
+    let speed = speed_at(&rec, braking);
     assert!(speed > 0.05, "the robot was not moving when the daemon died ({speed})");
-    let rest = at_rest_from(&rec, tripped.time_ns).expect("the plant never came to rest");
-    check_reaction("at rest", tripped.time_ns, rest, Bounds::of(&s).braking_ns(speed), &rec.stalls);
+    let rest = at_rest_from(&rec, braking).expect("the plant never came to rest");
+    check_reaction("at rest", braking, rest, b.braking_ns(speed), &rec.stalls);
 }
 
 /// The pids the supervisor reported for its processes ("<name> ready (pid N)").

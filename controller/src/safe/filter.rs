@@ -118,8 +118,9 @@ impl Filter {
     }
 
     /// Holds `torques` from `s` for the period and on to the end of the hold (RK4 substeps), and
-    /// brakes to rest from both ends: from the end of the period is where the next step's brake
-    /// starts, from the end of the hold where the plant's own brake starts if no command follows.
+    /// brakes to rest from every substep node: from the end of the period is where the next step's
+    /// brake starts, from the end of the hold where the plant's own brake starts if no command
+    /// follows, and from the nodes between where a late pose, a STOP or the watchdog start it.
     ///
     /// Over a substep of length `h` the path leaves the chord between its nodes by at most
     /// `h^2 / 8 max|p''|`, with `|p''| <= |v_dot| + |v| |omega|`; the chords' clearance minus that
@@ -155,9 +156,11 @@ impl Filter {
                 fastest = fastest.max(next.v.abs());
                 fastest_turn = fastest_turn.max(next.omega.abs());
                 state = next;
+                // A brake may start at any node: the next pose captured late, a STOP, the
+                // plant's watchdog.
+                keep(self.brake_clearance(&state, h));
             }
             keep((chords.0 - chord_gap(h, v_dot, fastest, fastest_turn), chords.1));
-            keep(self.brake_clearance(&state, h));
             if part == 0 {
                 end_of_period = state;
             }
@@ -181,8 +184,8 @@ impl Filter {
     }
 
     /// What a candidate must keep: the margin, or, if the robot was pushed inside it (a
-    /// disturbance, rounding, a start too close), no less than the last command guaranteed, so
-    /// that braking stays verified and any move away from the obstacle is accepted.
+    /// disturbance, rounding), no less than the last command guaranteed, so that braking stays
+    /// verified.
     ///
     /// [`ROUNDING_M`] below that: a robot resting on the margin computes its own clearance a few
     /// ulps differently from one tick to the next, and would otherwise be refused even a turn in
@@ -190,7 +193,9 @@ impl Filter {
     ///
     /// Never below half the margin: in the real system measurement noise moves the robot's
     /// apparent clearance from tick to tick, and a guarantee that followed each unlucky sample
-    /// down would erode without limit.
+    /// down would erode without limit.  The price: a robot measured closer than that (5 mm of
+    /// disturbance or noise, five sigma of the pose's) passes nothing but braking, and stays at
+    /// rest until an operator moves it (counted as `backup_infeasible`).
     fn required(&self, guaranteed: f64) -> f64 {
         self.margin.min(guaranteed.max(0.5 * self.margin)) - ROUNDING_M
     }
@@ -211,7 +216,7 @@ impl Filter {
             // Nothing to blend: a non-finite share of anything is not a torque.
             let p = self.predict(s, brake);
             return Filtered {
-                torques: brake,
+                torques: brake.scaled_within(self.limit),
                 blend: 0.0,
                 prediction: p,
                 limited_by: p.obstacle,
