@@ -24,6 +24,9 @@ pub trait PoseSource {
     fn capture(&mut self, capture_ns: u64) -> Result<Option<RawPose>, IpcError>;
 }
 
+/// Truth older than this many plant ticks at a capture is not carried forward.
+const MAX_TRUTH_AGE_TICKS: f64 = 5.0;
+
 /// The plant's ground truth seen through a motion-capture noise model: Gaussian position and
 /// yaw noise, and independently lost frames, all from a seeded generator.
 pub struct SimSource {
@@ -33,10 +36,12 @@ pub struct SimSource {
     position_noise: Normal<f64>,
     yaw_noise: Normal<f64>,
     drop_probability: f64,
+    max_truth_age_s: f64,
 }
 
 impl SimSource {
-    pub fn new(truth: Receiver<PlantState>, m: &scenario::Mocap) -> Self {
+    /// `plant_rate_hz`: the rate the truth is published at.
+    pub fn new(truth: Receiver<PlantState>, m: &scenario::Mocap, plant_rate_hz: f64) -> Self {
         Self {
             truth,
             latest: None,
@@ -44,6 +49,7 @@ impl SimSource {
             position_noise: Normal::new(0.0, m.position_noise_m).expect("validated: finite, >= 0"),
             yaw_noise: Normal::new(0.0, m.yaw_noise_rad).expect("validated: finite, >= 0"),
             drop_probability: m.drop_probability,
+            max_truth_age_s: MAX_TRUTH_AGE_TICKS / plant_rate_hz,
         }
     }
 }
@@ -60,6 +66,12 @@ impl PoseSource for SimSource {
         // The truth is sampled at the plant's rate; carry it to the capture instant along the
         // unicycle (midpoint heading: second order in the sub-millisecond gap).
         let dt = (capture_ns as f64 - s.time_ns as f64) * 1e-9;
+        if dt > self.max_truth_age_s {
+            // The plant stood still (a machine stall held it up): a real camera would see where the
+            // robot is, this one only knows where it was, and carrying that forward at constant
+            // speed across a stall in which the robot braked would fake a jump. No pose.
+            return Ok(None);
+        }
         let heading = s.theta + 0.5 * s.omega * dt;
         let x = s.x + s.v * heading.cos() * dt + self.position_noise.sample(&mut self.rng);
         let y = s.y + s.v * heading.sin() * dt + self.position_noise.sample(&mut self.rng);
