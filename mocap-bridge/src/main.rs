@@ -34,9 +34,7 @@ fn main() -> anyhow::Result<()> {
     let poses = ipc.sender()?;
     let m = &scenario.mocap;
     let mut source = match m.source {
-        MocapSource::Sim => {
-            SimSource::new(ipc.receiver_from::<PlantState>("plant-sim")?, m, scenario.plant.rate_hz)
-        }
+        MocapSource::Sim => SimSource::new(ipc.receiver_from::<PlantState>("plant-sim")?, m),
     };
     let pacing = Pacing {
         rate_hz: scenario.timing.control_rate_hz,

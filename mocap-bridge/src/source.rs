@@ -24,9 +24,6 @@ pub trait PoseSource {
     fn capture(&mut self, capture_ns: u64) -> Result<Option<RawPose>, IpcError>;
 }
 
-/// Truth older than this many plant ticks at a capture is not carried forward.
-const MAX_TRUTH_AGE_TICKS: f64 = 5.0;
-
 /// The plant's ground truth seen through a motion-capture noise model: Gaussian position and
 /// yaw noise, and independently lost frames, all from a seeded generator.
 pub struct SimSource {
@@ -40,8 +37,7 @@ pub struct SimSource {
 }
 
 impl SimSource {
-    /// `plant_rate_hz`: the rate the truth is published at.
-    pub fn new(truth: Receiver<PlantState>, m: &scenario::Mocap, plant_rate_hz: f64) -> Self {
+    pub fn new(truth: Receiver<PlantState>, m: &scenario::Mocap) -> Self {
         Self {
             truth,
             latest: None,
@@ -49,7 +45,7 @@ impl SimSource {
             position_noise: Normal::new(0.0, m.position_noise_m).expect("validated: finite, >= 0"),
             yaw_noise: Normal::new(0.0, m.yaw_noise_rad).expect("validated: finite, >= 0"),
             drop_probability: m.drop_probability,
-            max_truth_age_s: MAX_TRUTH_AGE_TICKS / plant_rate_hz,
+            max_truth_age_s: m.max_truth_age_ms * 1e-3,
         }
     }
 }
@@ -67,9 +63,9 @@ impl PoseSource for SimSource {
         // unicycle (midpoint heading: second order in the sub-millisecond gap).
         let dt = (capture_ns as f64 - s.time_ns as f64) * 1e-9;
         if dt > self.max_truth_age_s {
-            // The plant stood still (a machine stall held it up): a real camera would see where the
-            // robot is, this one only knows where it was, and carrying that forward at constant
-            // speed across a stall in which the robot braked would fake a jump. No pose.
+            // The plant stood still (a machine stall held it up, or it died): a real camera would
+            // see where the robot is, this one only knows where it was, and carrying that forward
+            // at constant speed across a long stall in which the robot braked fakes a jump.
             return Ok(None);
         }
         let heading = s.theta + 0.5 * s.omega * dt;

@@ -243,6 +243,15 @@ impl Scenario {
                 ),
             );
         }
+        if self.mocap.max_truth_age_ms <= d.feedback_max_age_ms {
+            return fail(
+                "mocap.max_truth_age_ms",
+                format!(
+                    "must exceed daemon.feedback_max_age_ms ({}): a dead plant must show as stale feedback first, got {}",
+                    d.feedback_max_age_ms, self.mocap.max_truth_age_ms
+                ),
+            );
+        }
         if d.feedback_max_age_ms <= 1e3 / self.plant.rate_hz {
             return fail(
                 "daemon.feedback_max_age_ms",

@@ -515,6 +515,12 @@ pub struct Mocap {
     /// Busy-wait this long [us] before each frame's deadline instead of sleeping through it:
     /// trades CPU for a steadier 330 Hz (see docs/benchmarks.md).
     pub spin_before_due_us: f64,
+    /// Simulated source: the plant's truth is carried forward to a capture for at most this long
+    /// [ms]; older (the plant stalled or died), the frame has no pose. Longer than
+    /// `daemon.feedback_max_age_ms`, so a dead plant shows as stale feedback first, as dead motor
+    /// drivers would; short enough that a robot braking meanwhile stays within the daemon's jump
+    /// allowance of the constant-speed carry.
+    pub max_truth_age_ms: f64,
 }
 
 impl Default for Mocap {
@@ -528,6 +534,7 @@ impl Default for Mocap {
             drop_probability: 0.0,
             seed: 1,
             spin_before_due_us: 300.0,
+            max_truth_age_ms: 25.0,
         }
     }
 }
@@ -538,6 +545,7 @@ impl Mocap {
         non_negative(s, "yaw_noise_rad", self.yaw_noise_rad)?;
         short_duration(s, "latency_ms", self.latency_ms, 1e6)?;
         short_duration(s, "spin_before_due_us", self.spin_before_due_us, 1e3)?;
+        duration(s, "max_truth_age_ms", self.max_truth_age_ms, 1e6)?;
         require((0.0..1.0).contains(&self.drop_probability), s, "drop_probability", || {
             format!("must be in [0, 1), got {}", self.drop_probability)
         })

@@ -80,7 +80,7 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
         std::thread::spawn(move || {
             let ipc = Ipc::new("mocap-bridge").unwrap();
             let poses = ipc.sender().unwrap();
-            let mut source = SimSource::new(ipc.receiver::<PlantState>().unwrap(), &s.mocap, s.plant.rate_hz);
+            let mut source = SimSource::new(ipc.receiver::<PlantState>().unwrap(), &s.mocap);
             let pacing = Pacing { rate_hz: s.timing.control_rate_hz, latency_ns: 0, body_id: 1, spin_ns: 0 };
             bridge::run(&mut source, &poses, &pacing, &[], &stop).unwrap()
         })
