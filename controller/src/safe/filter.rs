@@ -35,6 +35,15 @@ impl Disc {
     pub fn clearance(&self, p: [f64; 2]) -> f64 {
         (p[0] - self.centre[0]).hypot(p[1] - self.centre[1]) - self.radius
     }
+
+    /// The least clearance of the segment `a -> b`, and where along it (0 to 1) it is reached.
+    pub fn segment_clearance(&self, a: [f64; 2], b: [f64; 2]) -> (f64, f64) {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len2 = dx * dx + dy * dy;
+        let (cx, cy) = (self.centre[0] - a[0], self.centre[1] - a[1]);
+        let t = if len2 > 0.0 { ((cx * dx + cy * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        ((cx - t * dx).hypot(cy - t * dy) - self.radius, t)
+    }
 }
 
 /// The check of one candidate: the hold, then the brake to rest.
@@ -104,16 +113,10 @@ impl Filter {
 
     /// Least clearance of the segment `a -> b`, and the obstacle that sets it.
     fn segment_clearance(&self, a: &State, b: &State) -> (f64, Option<usize>) {
-        let (dx, dy) = (b.x - a.x, b.y - a.y);
-        let len2 = dx * dx + dy * dy;
         self.discs()
             .iter()
             .enumerate()
-            .map(|(i, d)| {
-                let (cx, cy) = (d.centre[0] - a.x, d.centre[1] - a.y);
-                let t = if len2 > 0.0 { ((cx * dx + cy * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
-                ((cx - t * dx).hypot(cy - t * dy) - d.radius, Some(i))
-            })
+            .map(|(i, d)| (d.segment_clearance([a.x, a.y], [b.x, b.y]).0, Some(i)))
             .fold((f64::INFINITY, None), |a, b| if b.0 < a.0 { b } else { a })
     }
 

@@ -163,18 +163,9 @@ impl Router {
     }
 }
 
-/// How far the segment `p -> goal` passes from the disc's boundary, and where along it (0 to 1)
-/// it comes closest.
-fn closest_approach(p: [f64; 2], goal: [f64; 2], disc: &Disc) -> (f64, f64) {
-    let (dx, dy) = (goal[0] - p[0], goal[1] - p[1]);
-    let len2 = dx * dx + dy * dy;
-    let (cx, cy) = (disc.centre[0] - p[0], disc.centre[1] - p[1]);
-    let t = if len2 > 0.0 { ((cx * dx + cy * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
-    ((cx - t * dx).hypot(cy - t * dy) - disc.radius, t)
-}
-
+/// How far the segment `p -> goal` passes from the disc's boundary.
 fn passes(p: [f64; 2], goal: [f64; 2], disc: &Disc) -> f64 {
-    closest_approach(p, goal, disc).0
+    disc.segment_clearance(p, goal).0
 }
 
 /// The first obstacle (nearest along the way) whose boundary the segment `p -> goal` passes
@@ -184,7 +175,7 @@ fn first_blocking(p: [f64; 2], goal: [f64; 2], discs: &[Disc], within: f64) -> O
         .iter()
         .enumerate()
         .filter_map(|(i, disc)| {
-            let (miss, t) = closest_approach(p, goal, disc);
+            let (miss, t) = disc.segment_clearance(p, goal);
             (miss < within).then_some((t, i))
         })
         .min_by(|a, b| a.0.total_cmp(&b.0))
