@@ -293,21 +293,7 @@ impl Controller {
                 self.polar = PolarTracker::default();
                 let state = State { x: m.x, y: m.y, theta: m.theta, v: m.v, omega: m.omega };
                 let (u_v, u_omega) = safe.router.around(&state, safe.filter.discs(), obstacle, side);
-                let nan = f64::NAN;
-                Law {
-                    u_v,
-                    u_omega,
-                    ubar: [nan; 2],
-                    delta: [0.0; 2],
-                    region: ActiveRegion::Around,
-                    infeasible: false,
-                    binding: None,
-                    alpha: nan,
-                    psi: nan,
-                    v_lyap: nan,
-                    a1: nan,
-                    b1: [nan; 2],
-                }
+                Law::without_clf(u_v, u_omega, ActiveRegion::Around)
             }
         }
     }
@@ -316,21 +302,7 @@ impl Controller {
     /// silent").
     fn hold_law(&self, m: &Measurement) -> Law {
         let k = self.gains.hold_gain_per_s;
-        let nan = f64::NAN;
-        Law {
-            u_v: -k * m.v,
-            u_omega: -k * m.omega,
-            ubar: [nan; 2],
-            delta: [0.0; 2],
-            region: ActiveRegion::Hold,
-            infeasible: false,
-            binding: None,
-            alpha: nan,
-            psi: nan,
-            v_lyap: nan,
-            a1: nan,
-            b1: [nan; 2],
-        }
+        Law::without_clf(-k * m.v, -k * m.omega, ActiveRegion::Hold)
     }
 
     /// The paper's laws in polar coordinates: nominal, CLF-QP or CLF-CBF-QP.
@@ -383,4 +355,25 @@ struct Law {
     v_lyap: f64,
     a1: f64,
     b1: [f64; 2],
+}
+
+impl Law {
+    /// A law that ran neither the CLF nor the QP: its CLF diagnostics are NaN.
+    fn without_clf(u_v: f64, u_omega: f64, region: ActiveRegion) -> Self {
+        let nan = f64::NAN;
+        Self {
+            u_v,
+            u_omega,
+            ubar: [nan; 2],
+            delta: [0.0; 2],
+            region,
+            infeasible: false,
+            binding: None,
+            alpha: nan,
+            psi: nan,
+            v_lyap: nan,
+            a1: nan,
+            b1: [nan; 2],
+        }
+    }
 }

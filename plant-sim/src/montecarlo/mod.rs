@@ -152,6 +152,17 @@ pub fn stuck(records: &[Record], rate_hz: f64) -> bool {
     })
 }
 
+/// The controllers of `outcomes`, in the order they first appear.
+pub fn controllers(outcomes: &[Outcome]) -> Vec<&str> {
+    let mut names: Vec<&str> = Vec::new();
+    for o in outcomes {
+        if !names.contains(&o.controller.as_str()) {
+            names.push(&o.controller);
+        }
+    }
+    names
+}
+
 /// Runs scenarios `0..n` with every controller, in parallel on all cores.
 pub fn run(base: &Scenario, seed: u64, n: u64, controllers: &[ControllerKind]) -> Vec<Outcome> {
     let mut jobs: Vec<(u64, ControllerKind)> =

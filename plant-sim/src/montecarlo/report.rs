@@ -56,13 +56,7 @@ fn pct(part: usize, whole: usize) -> f64 {
 
 /// One summary per controller, in the order they first appear.
 pub fn summarize(outcomes: &[Outcome]) -> Vec<Summary> {
-    let mut names: Vec<&str> = Vec::new();
-    for o in outcomes {
-        if !names.contains(&o.controller.as_str()) {
-            names.push(&o.controller);
-        }
-    }
-    names
+    super::controllers(outcomes)
         .into_iter()
         .map(|name| {
             let runs: Vec<&Outcome> = outcomes.iter().filter(|o| o.controller == name).collect();
