@@ -9,7 +9,7 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{AsRangedCoord, Ranged, ValueFormatter};
 use plotters::prelude::*;
@@ -27,16 +27,6 @@ type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 /// The family plotters asks for when no other is named (axis labels, legends).
 const FONT: &str = "sans-serif";
-
-/// Where common distributions keep a sans-serif TrueType font, most likely first.
-const FONT_PATHS: [&str; 6] = [
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
-];
 
 /// The `Record::region` names, bottom to top on the region panel.
 const REGIONS: [&str; ActiveRegion::ALL.len()] = {
@@ -437,19 +427,13 @@ fn figure(
 }
 
 /// plotters' ab_glyph backend does not look up system fonts: it renders only fonts registered by
-/// name, from bytes that live as long as the process. The file is read once and kept. Register
-/// it before drawing text with the "sans-serif" family.
+/// name. DejaVu Sans is compiled in (the `dejavu` crate), so the plots need no font on the
+/// machine. Register it before drawing text with the "sans-serif" family.
 pub fn register_font() -> Result<()> {
-    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
-    let registered = REGISTERED.get_or_init(|| {
-        let (path, bytes) = FONT_PATHS
-            .iter()
-            .find_map(|p| std::fs::read(p).ok().map(|bytes| (p, bytes)))
-            .ok_or_else(|| format!("no TrueType font for the plots; tried {}", FONT_PATHS.join(", ")))?;
-        plotters::style::register_font(FONT, FontStyle::Normal, Box::leak(bytes.into_boxed_slice()))
-            .map_err(|_| format!("{path} is not a usable TrueType font"))
-    });
-    registered.clone().map_err(|e| anyhow!(e))
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let registered = *REGISTERED
+        .get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular()).is_ok());
+    if registered { Ok(()) } else { bail!("the embedded DejaVu Sans is not a usable TrueType font") }
 }
 
 /// Ranges that contain `points` with a margin, one of them widened so that a metre spans as many
