@@ -1,10 +1,14 @@
 #!/usr/bin/env bash
-# Runs the system: a stall probe, then plant-sim, daemon and mocap-bridge on one scenario, each
-# started only once the previous one is ready (its own publisher is up), watched, restarted per
-# the scenario's policy, and stopped in reverse order on Ctrl-C, SIGTERM, the end of --duration,
-# or any failure of this script. Writes RUN_DIR/summary.json.
+# Runs the system: a stall probe and the recorder, then plant-sim, daemon and mocap-bridge on one
+# scenario, each started only once the previous one is ready (its own publisher is up), watched,
+# restarted per the scenario's policy, and stopped in reverse order on Ctrl-C, SIGTERM, the end
+# of --duration, or any failure of this script. Writes RUN_DIR/summary.json, RUN_DIR/run.mcap
+# (every message; open it in Foxglove or PlotJuggler) and the plots rendered from it.
 #
-#   ./supervise.sh [--scenario FILE] [--duration SECONDS] [--run-dir DIR]
+#   ./supervise.sh [--scenario FILE] [--duration SECONDS] [--run-dir DIR] [--live]
+#
+# --live: the recorder also serves every channel on a Foxglove WebSocket (ws://127.0.0.1:8765 by
+# default, `[recorder]` in the scenario). A recorder that dies does not stop the run.
 #
 # Each process logs to RUN_DIR/<name>.log (RUST_LOG filters). ROBOT_IPC_NAMESPACE selects the
 # iceoryx2 namespace (default "robot"), so two systems on one host do not see each other; one
@@ -15,12 +19,14 @@ cd "$(dirname "$0")"
 scenario=scenarios/paper-experiment.toml
 duration=""
 run_dir=""
+live=""
 while [ $# -gt 0 ]; do
   case "$1" in
+    --live) live="--live"; shift ;;
     --scenario) scenario="$2"; shift 2 ;;
     --duration) duration="$2"; shift 2 ;;
     --run-dir) run_dir="$2"; shift 2 ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
     *) echo "supervise.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -36,7 +42,7 @@ log() { echo "[supervise $(date +%H:%M:%S)] $*" 2>/dev/null || true; }
 # ROBOT_PREBUILT=1: the binaries are built already (the tests build the workspace once).
 if [ "${ROBOT_PREBUILT:-}" != 1 ]; then
   log "building (the first build takes a few minutes)"
-  cargo build --release -p plant-sim -p actuator -p daemon -p mocap-bridge -p tools -p stall-probe
+  cargo build --release -p plant-sim -p actuator -p daemon -p mocap-bridge -p recorder -p tools -p stall-probe
 fi
 bin=target/release
 tool=$bin/robot-tool
@@ -85,10 +91,13 @@ log "scenario $scenario, run directory $run_dir, namespace $ROBOT_IPC_NAMESPACE"
 # truth over VRPN (ready once its log says it listens); the bridge reads it like a real server.
 # Behind the commands: the simulated plant, or the actuator process on an ODrive; with
 # `hardware.odrive.emulated`, the emulator first (the robot behind a pseudo-terminal).
+# The recorder first, so it sees every message, and stopped last, so it sees the final ones.
+names=()
+[ "$(policy recorder_enabled)" = 1 ] && names+=(recorder)
 case "$(policy hardware)" in
-  sim) names=(plant-sim) ;;
-  odrive-emulated) names=(odrive-emulator actuator) ;;
-  odrive) names=(actuator) ;;
+  sim) names+=(plant-sim) ;;
+  odrive-emulated) names+=(odrive-emulator actuator) ;;
+  odrive) names+=(actuator) ;;
 esac
 [ "$(policy vrpn_sim_server)" = 1 ] && names+=(vrpn-sim-server)
 names+=(daemon mocap-bridge)
@@ -96,9 +105,10 @@ pty="$run_dir/odrive.pty"
 device_arg=""
 [ "$(policy hardware)" = odrive-emulated ] && device_arg="--device $pty"
 declare -A pid status restarts ready_topic command
-ready_topic=([plant-sim]=truth [odrive-emulator]=truth [actuator]=feedback [vrpn-sim-server]="log:listening on"
+ready_topic=([recorder]="log:recording file=" [plant-sim]=truth [odrive-emulator]=truth [actuator]=feedback [vrpn-sim-server]="log:listening on"
   [daemon]=command [mocap-bridge]=pose)
 command=(
+  [recorder]="$bin/recorder --scenario $scenario --run-dir $run_dir $live"
   [plant-sim]="$bin/plant-sim run --scenario $scenario --run-dir $run_dir"
   [odrive-emulator]="$bin/plant-sim odrive-emulator --scenario $scenario --run-dir $run_dir --link $pty"
   [actuator]="$bin/actuator --scenario $scenario --run-dir $run_dir $device_arg"
@@ -195,6 +205,11 @@ finish() {
   local exits=()
   for n in "${names[@]}"; do exits+=("$n=${status[$n]:-255}:${restarts[$n]}"); done
   "$tool" summary --run-dir "$run_dir" --scenario "$scenario" --exit "${exits[@]}" || rc=1
+  # The figures of the run, from its recording (a plotting failure is reported, not the run's).
+  if [ -s "$run_dir/run.mcap" ]; then
+    "$bin/plant-sim" plot --from-mcap "$run_dir/run.mcap" --out-dir "$run_dir" >>"$run_dir/supervisor.log" 2>&1 \
+      && log "plots rendered into $run_dir" || log "plotting $run_dir/run.mcap failed (see $run_dir/supervisor.log)"
+  fi
   for n in "${names[@]}"; do [ "${status[$n]:-255}" = 0 ] || rc=1; done
   rm -f "$lock"
   exit "$rc"
@@ -225,7 +240,10 @@ while [ "$stopping" = 0 ]; do
     wait "$p" && code=0 || code=$?
     pid[$n]=""
     log "$n exited with status $code"
-    if [ "$(policy "$n")" = on-failure ] && [ "$code" != 0 ] && [ "${restarts[$n]}" -lt "$max_restarts" ]; then
+    if [ "$(policy "$n")" = optional ]; then
+      status[$n]=$code
+      log "$n is optional: the run goes on without it"
+    elif [ "$(policy "$n")" = on-failure ] && [ "$code" != 0 ] && [ "${restarts[$n]}" -lt "$max_restarts" ]; then
       restarts[$n]=$((restarts[$n] + 1))
       "$tool" cleanup >>"$run_dir/supervisor.log"
       log "restarting $n (restart ${restarts[$n]} of $max_restarts)"

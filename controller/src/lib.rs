@@ -22,6 +22,7 @@ use scenario::{MAX_OBSTACLES, Scenario};
 use cbf::{Barrier, BarrierTerms};
 use clf::ClfParams;
 use model::State;
+pub use polar::PolarObserver;
 use polar::PolarTracker;
 use qp::{Region, Row};
 use safe::SafeMode;
@@ -199,10 +200,7 @@ impl Controller {
 
     /// One control step.
     pub fn step(&mut self, m: &Measurement) -> Output {
-        // Goal frame: subtract the goal position, rotate by -theta_g (the note, "State, frames").
-        let (sin_g, cos_g) = self.goal.theta_rad.sin_cos();
-        let (dx, dy) = (m.x - self.goal.x_m, m.y - self.goal.y_m);
-        let (xg, yg) = (cos_g * dx + sin_g * dy, -sin_g * dx + cos_g * dy);
+        let (xg, yg) = polar::goal_frame(&self.goal, m.x, m.y);
         let rho = xg.hypot(yg);
 
         if self.holding && rho > self.gains.hold_exit_radius_m {

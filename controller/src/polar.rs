@@ -27,6 +27,30 @@ impl PolarTracker {
     }
 }
 
+/// A position in the goal frame: the goal subtracted, turned by `-theta_g` (the note, "State,
+/// frames").
+pub(crate) fn goal_frame(goal: &scenario::Pose, x: f64, y: f64) -> (f64, f64) {
+    let (sin_g, cos_g) = goal.theta_rad.sin_cos();
+    let (dx, dy) = (x - goal.x_m, y - goal.y_m);
+    (cos_g * dx + sin_g * dy, -sin_g * dx + cos_g * dy)
+}
+
+/// The paper's polar coordinates `(rho, alpha, psi)` of a sequence of world poses, with the
+/// angles continuous as the controller keeps them: for whoever watches a run (the plots of a
+/// recording), never for control.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PolarObserver {
+    tracker: PolarTracker,
+}
+
+impl PolarObserver {
+    pub fn update(&mut self, goal: &scenario::Pose, x: f64, y: f64, theta: f64) -> (f64, f64, f64) {
+        let (xg, yg) = goal_frame(goal, x, y);
+        let (alpha, psi) = self.tracker.update(xg, yg, theta - goal.theta_rad);
+        (xg.hypot(yg), alpha, psi)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

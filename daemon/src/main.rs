@@ -62,7 +62,7 @@ fn main() -> anyhow::Result<()> {
         let mut report = serde_json::to_value(summary)?;
         // The reason of the last STOP: a stream that stayed untrusted shows here.
         report["final_stop_reason"] =
-            StopReason::from_u8(summary.stop_reason).map_or("?", StopReason::name).into();
+            StopReason::from_u8(summary.last.stop_reason).map_or("?", StopReason::name).into();
         std::fs::write(dir.join("daemon.json"), serde_json::to_string_pretty(&report)?)?;
     }
     Ok(())

@@ -41,8 +41,17 @@ pub fn run(
     kind: ControllerKind,
     opts: &Options,
     shutdown: &AtomicBool,
-) -> anyhow::Result<Snapshot> {
+) -> anyhow::Result<RunSummary> {
     run_observed(scenario, kind, opts, shutdown, &mut |_| {})
+}
+
+/// How a run of the loop ended: its last snapshot, and what the telemetry thread published.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct RunSummary {
+    #[serde(flatten)]
+    pub last: Snapshot,
+    /// Status messages sent (`robot/daemon/status`).
+    pub status_published: u64,
 }
 
 /// [`run`], calling `after_cycle(commands_published)` on the loop's thread at the end of every
@@ -53,7 +62,7 @@ pub fn run_observed(
     opts: &Options,
     shutdown: &AtomicBool,
     after_cycle: &mut dyn FnMut(u64),
-) -> anyhow::Result<Snapshot> {
+) -> anyhow::Result<RunSummary> {
     let ipc = Ipc::new("daemon")?;
     let commands = ipc.sender::<TorqueCommand>().context("is another daemon running?")?;
     // From here on, every way out of this function brakes the robot first.
@@ -73,9 +82,8 @@ pub fn run_observed(
     let result = run_loop(&mut core, &ports, scenario, opts, shutdown, &mut sink, after_cycle);
     drop(sink);
     let telemetry = telemetry.join().map_err(|_| anyhow::anyhow!("the telemetry thread panicked"))?;
-    let snapshot = result?;
-    telemetry?;
-    Ok(snapshot)
+    let last = result?;
+    Ok(RunSummary { last, status_published: telemetry? })
 }
 
 /// Sends a best-effort STOP when dropped: an error returned by `?` or a panic unwinding out of

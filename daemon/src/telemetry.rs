@@ -99,16 +99,16 @@ fn mode_name(m: u8) -> &'static str {
     CommandMode::from_u8(m).map_or("?", CommandMode::name)
 }
 
-/// Runs until the channel is closed (the loop ended).
+/// Runs until the channel is closed (the loop ended); returns how many status messages it sent.
 pub fn spawn(
     rx: Receiver<Telemetry>,
     run_dir: Option<PathBuf>,
     status_period: Duration,
-) -> std::io::Result<JoinHandle<anyhow::Result<()>>> {
+) -> std::io::Result<JoinHandle<anyhow::Result<u64>>> {
     std::thread::Builder::new().name("telemetry".into()).spawn(move || run(rx, run_dir, status_period))
 }
 
-fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duration) -> anyhow::Result<()> {
+fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duration) -> anyhow::Result<u64> {
     ipc_types::process::normal_scheduling();
     // Ports cannot move between threads: this thread has its own node for the status.
     let ipc = Ipc::new("daemon-telemetry")?;
@@ -175,7 +175,7 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
     for mut w in [csv, misses, rejections].into_iter().flatten() {
         w.flush()?;
     }
-    Ok(())
+    Ok(seq)
 }
 
 fn write_row(w: &mut impl Write, c: &TorqueCommand) -> std::io::Result<()> {

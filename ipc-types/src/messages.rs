@@ -3,9 +3,13 @@
 //! against another layout cannot even open the service). Times are `CLOCK_MONOTONIC` ns
 //! ([`crate::clock`]); lengths in m, angles in rad, torques in N m.
 //!
-//! The layout tests (`tests/layout.rs`) pin size, alignment and every field offset.
+//! The layout tests (`tests/layout.rs`) pin size, alignment and every field offset. Each message
+//! also serializes to JSON with its JSON Schema (the recorder's channels), field for field;
+//! padding is left out, and the `u8` codes keep their numbers (plotting tools plot numbers only).
 
 use iceoryx2::prelude::ZeroCopySend;
+use schemars::JsonSchema;
+use serde::Serialize;
 
 use crate::services::Qos;
 
@@ -67,7 +71,7 @@ pub mod quality {
 }
 
 /// One motion-capture frame of one rigid body (mocap-bridge -> daemon).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::MocapPose.v1")]
 pub struct MocapPose {
@@ -88,6 +92,7 @@ pub struct MocapPose {
     pub yaw: f64,
     /// [`quality`] bits.
     pub quality: u32,
+    #[serde(skip)]
     pub _reserved: u32,
 }
 message!(MocapPose, version 1, topic "robot/mocap/pose", buffer 8, history 0);
@@ -95,7 +100,7 @@ message!(MocapPose, version 1, topic "robot/mocap/pose", buffer 8, history 0);
 /// A frame of another tracked rigid body (an obstacle, a person): mocap-bridge -> whoever
 /// watches (not the controller yet). Its own topic, so the daemon's pose stream holds the robot
 /// only; the frame's `body_id` says which body.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::TrackedBodyPose.v1")]
 pub struct TrackedBodyPose {
@@ -146,7 +151,7 @@ wire_enum! {
 }
 
 /// One wheel-torque command (daemon -> plant).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::TorqueCommand.v3")]
 pub struct TorqueCommand {
@@ -157,6 +162,7 @@ pub struct TorqueCommand {
     pub region: u8,
     /// [`StopReason`] when `mode` is STOP.
     pub stop_reason: u8,
+    #[serde(skip)]
     pub _pad: u8,
     /// +1 per command of this daemon run.
     pub seq: u64,
@@ -204,7 +210,7 @@ wire_enum! {
 }
 
 /// Wheel state as the motor drivers report it (plant -> daemon).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::ActuatorFeedback.v1")]
 pub struct ActuatorFeedback {
@@ -213,6 +219,7 @@ pub struct ActuatorFeedback {
     pub plant_mode: u8,
     /// 1 while the command watchdog has tripped.
     pub watchdog_tripped: u8,
+    #[serde(skip)]
     pub _pad: [u8; 2],
     pub seq: u64,
     /// When the wheel speeds were sampled.
@@ -235,11 +242,12 @@ pub struct ActuatorFeedback {
 message!(ActuatorFeedback, version 1, topic "robot/plant/feedback", buffer 4, history 1);
 
 /// The simulated robot's true state (plant -> simulated mocap source, evaluation).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::PlantState.v1")]
 pub struct PlantState {
     pub layout_version: u32,
+    #[serde(skip)]
     pub _pad: u32,
     pub seq: u64,
     /// The instant the state holds for.
@@ -284,7 +292,7 @@ wire_enum! {
 }
 
 /// The daemon's health, published at a low rate.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::DaemonStatus.v2")]
 pub struct DaemonStatus {
@@ -293,6 +301,7 @@ pub struct DaemonStatus {
     pub mode: u8,
     /// [`StopReason`] of the current or last STOP.
     pub stop_reason: u8,
+    #[serde(skip)]
     pub _pad: [u8; 2],
     pub seq: u64,
     pub time_ns: u64,

@@ -69,6 +69,12 @@ impl Qos {
     }
 }
 
+/// The buffer of a recording subscriber ([`Ipc::recording_receiver`]): half a second of the
+/// fastest topic (1 kHz), so a recorder that is descheduled for a VM pause loses nothing, while
+/// every other subscriber keeps its topic's own [`Qos::buffer`]. The service's maximum, so it
+/// sizes the publishers' shared memory (8 subscribers x 512 samples of at most 192 bytes: under 1 MB a topic).
+pub const RECORDING_BUFFER: usize = 512;
+
 /// The iceoryx2 configuration of the namespace in [`NAMESPACE_ENV`] (default `robot`). Built in
 /// code so no config file is needed; every process computes the same one.
 pub fn config() -> Result<Config, IpcError> {
@@ -151,7 +157,7 @@ impl Ipc {
             .max_publishers(1)
             .max_subscribers(q.max_subscribers)
             .max_nodes(q.max_nodes)
-            .subscriber_max_buffer_size(q.buffer)
+            .subscriber_max_buffer_size(RECORDING_BUFFER.max(q.buffer))
             .history_size(q.history)
             .enable_safe_overflow(true))
     }
@@ -211,20 +217,27 @@ impl Ipc {
 
     /// A reader of topic `T` from any publisher (tools, recorders), with the listener to wait on.
     pub fn receiver<T: Message>(&self) -> Result<Receiver<T>, IpcError> {
-        self.receiver_with::<T>(None)
+        self.receiver_with::<T>(None, T::QOS.buffer)
+    }
+
+    /// A reader of topic `T` from any publisher with the deep [`RECORDING_BUFFER`]: it may
+    /// fall half a second behind before it loses the oldest samples (the recorder).
+    pub fn recording_receiver<T: Message>(&self) -> Result<Receiver<T>, IpcError> {
+        self.receiver_with::<T>(None, RECORDING_BUFFER)
     }
 
     /// A reader of topic `T` that takes samples only from node `writer` of this run (the
     /// publisher named `<writer>-<token>`); samples of any other publisher are dropped and
     /// counted ([`Receiver::refused`]).
     pub fn receiver_from<T: Message>(&self, writer: &str) -> Result<Receiver<T>, IpcError> {
-        self.receiver_with::<T>(Some(writer_name(writer, &self.token)))
+        self.receiver_with::<T>(Some(writer_name(writer, &self.token)), T::QOS.buffer)
     }
 
-    fn receiver_with<T: Message>(&self, writer: Option<String>) -> Result<Receiver<T>, IpcError> {
+    fn receiver_with<T: Message>(&self, writer: Option<String>, buffer: usize) -> Result<Receiver<T>, IpcError> {
         let service = self.data_service::<T>()?;
         let subscriber = service
             .subscriber_builder()
+            .buffer_size(buffer)
             .create()
             .map_err(|e| fail(format!("subscribing to {}", T::TOPIC))(&e))?;
         let listener = self

@@ -83,9 +83,10 @@ enum Command {
     },
     /// Renders the paper's figures (path, polar coordinates, diagnostics) as PNGs.
     Plot {
-        /// Also needed with --from-csv: it gives the obstacles, the start and the goal.
-        #[arg(long)]
-        scenario: PathBuf,
+        /// Also needed with --from-csv: it gives the obstacles, the start and the goal (a
+        /// recording carries its own).
+        #[arg(long, required_unless_present = "from_mcap")]
+        scenario: Option<PathBuf>,
         /// all, or one controller.
         #[arg(long, default_value = "all")]
         controller: Controllers,
@@ -95,6 +96,11 @@ enum Command {
         /// Plots this run, written by `offline --csv`, instead of simulating.
         #[arg(long, conflicts_with_all = ["controller", "duration"])]
         from_csv: Option<PathBuf>,
+        /// Plots a recorded real-time run (`run.mcap`): the same figures from its true state and
+        /// commands, plus the daemon over time (`timeline.png`) and each hop's latency
+        /// (`latency.png`).
+        #[arg(long, conflicts_with_all = ["scenario", "controller", "duration", "from_csv"])]
+        from_mcap: Option<PathBuf>,
         /// Directory for the PNGs; created if missing.
         #[arg(long)]
         out_dir: PathBuf,
@@ -190,8 +196,17 @@ fn main() -> anyhow::Result<()> {
             montecarlo::plot::render(&outcomes, &out)?;
             print!("{}", montecarlo::report::markdown(&summaries, seed));
         }
-        Command::Plot { scenario, controller, duration, from_csv, out_dir } => {
-            let s = Scenario::load(&scenario)?;
+        Command::Plot { from_mcap: Some(path), out_dir, .. } => {
+            let recording = recording::read::Recording::open(&path)?;
+            if let Some(why) = &recording.truncated {
+                eprintln!("{}: the file ends early ({why}); plotting what it holds", path.display());
+            }
+            for file in plot::recorded::render(&recording, &out_dir)? {
+                println!("{}", file.display());
+            }
+        }
+        Command::Plot { scenario, controller, duration, from_csv, out_dir, from_mcap: None } => {
+            let s = Scenario::load(scenario.context("--scenario is required")?)?;
             let runs = match from_csv {
                 Some(path) => {
                     let records =

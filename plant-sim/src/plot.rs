@@ -57,6 +57,8 @@ const MARGIN_PX: u32 = 12;
 const X_LABEL_AREA_PX: u32 = 48;
 const Y_LABEL_AREA_PX: u32 = 88;
 
+pub mod recorded;
+
 /// All figures: `path.png`, `polar.png` and one `diagnostics-<label>.png` per run.
 pub fn render_all(scenario: &Scenario, runs: &[Run], out_dir: &Path) -> Result<Vec<PathBuf>> {
     let mut files = path_figure(scenario, runs, out_dir)?;
@@ -227,7 +229,7 @@ fn diagnostics_figure(
         Panel {
             y_desc: "active region",
             lines: vec![Line { label: "region".into(), color: BLACK, points: region_steps(records) }],
-            scale: Scale::Regions,
+            scale: Scale::Levels(&REGIONS),
             reference: None,
             legend: false,
         },
@@ -254,23 +256,23 @@ impl Line {
 struct Panel<'a> {
     y_desc: &'a str,
     lines: Vec<Line>,
-    scale: Scale,
+    scale: Scale<'a>,
     /// A horizontal line drawn across the panel, e.g. `h = 0`.
     reference: Option<f64>,
     legend: bool,
 }
 
 /// A panel's y axis.
-enum Scale {
+enum Scale<'a> {
     /// Spans the lines and the reference line.
     Linear,
     /// Spans the lines' positive values; the others are gaps, a log axis has no place for them.
     Log,
-    /// The levels of [`REGIONS`], labelled with their names.
-    Regions,
+    /// Named levels 0, 1, ... (the active regions, the daemon's modes), labelled with their names.
+    Levels(&'a [&'a str]),
 }
 
-impl Scale {
+impl Scale<'_> {
     /// Whether the axis has a place for the finite value `v`.
     fn shows(&self, v: f64) -> bool {
         !matches!(self, Self::Log) || v > 0.0
@@ -280,29 +282,43 @@ impl Scale {
 /// Draws `panels` one above the other on `body`, sharing the time axis `t`.
 fn stack(body: &Area, t: Range<f64>, panels: &[Panel]) -> Result<()> {
     let areas = body.split_evenly((panels.len(), 1));
+    // One label width for the stack, so the time axes line up: wide enough for level names.
+    let widest = panels.iter().filter_map(|p| match p.scale {
+        Scale::Levels(names) => names.iter().map(|n| n.len()).max(),
+        _ => None,
+    });
+    let label_px = widest.map(|chars| chars as u32 * TICK_PX * 3 / 5 + 40).fold(Y_LABEL_AREA_PX, u32::max);
     for (i, (area, panel)) in areas.iter().zip(panels).enumerate() {
-        time_panel(area, t.clone(), panel, i + 1 == panels.len())?;
+        time_panel(area, t.clone(), panel, Axes { bottom: i + 1 == panels.len(), label_px })?;
     }
     Ok(())
 }
 
+/// How a panel of a stack draws its axes: only the bottom one labels time; all share the width
+/// of the y labels.
+#[derive(Clone, Copy)]
+struct Axes {
+    bottom: bool,
+    label_px: u32,
+}
+
 /// Draws `panel` on `area`. Only the bottom panel of a stack labels the time axis; the others keep
 /// its ticks so that their grids line up.
-fn time_panel(area: &Area, t: Range<f64>, panel: &Panel, bottom: bool) -> Result<()> {
+fn time_panel(area: &Area, t: Range<f64>, panel: &Panel, axes: Axes) -> Result<()> {
     let values = || panel.lines.iter().flat_map(|l| l.points.iter().map(|p| p.1));
     match panel.scale {
         Scale::Linear => {
             let y = padded(values().chain(panel.reference));
-            draw_panel(area, t, y, (10, &format_linear), panel, bottom)
+            draw_panel(area, t, y, (10, &format_linear), panel, axes)
         }
         Scale::Log => {
             let (lo, hi) = extent(values().filter(|v| panel.scale.shows(*v)));
             let y = if lo.is_finite() { lo / 2.0..hi * 2.0 } else { 1e-3..1.0 };
-            draw_panel(area, t, y.log_scale(), (10, &format_log), panel, bottom)
+            draw_panel(area, t, y.log_scale(), (10, &format_log), panel, axes)
         }
-        Scale::Regions => {
-            let y = -0.5..REGIONS.len() as f64 - 0.5;
-            draw_panel(area, t, y, (REGIONS.len(), &region_name), panel, bottom)
+        Scale::Levels(names) => {
+            let y = -0.5..names.len() as f64 - 0.5;
+            draw_panel(area, t, y, (names.len(), &|v| level_name(names, v)), panel, axes)
         }
     }
 }
@@ -314,16 +330,17 @@ fn draw_panel<Y>(
     y: Y,
     y_ticks: (usize, &dyn Fn(&f64) -> String),
     panel: &Panel,
-    bottom: bool,
+    axes: Axes,
 ) -> Result<()>
 where
     Y: AsRangedCoord<Value = f64>,
     Y::CoordDescType: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
+    let bottom = axes.bottom;
     let mut chart = ChartBuilder::on(area)
         .margin(MARGIN_PX)
         .x_label_area_size(if bottom { X_LABEL_AREA_PX } else { 8 })
-        .y_label_area_size(Y_LABEL_AREA_PX)
+        .y_label_area_size(axes.label_px)
         .build_cartesian_2d(t.clone(), y)?;
     let blank = |_: &f64| String::new();
     let mut mesh = chart.configure_mesh();
@@ -379,18 +396,21 @@ where
     Ok(())
 }
 
-/// The region index of each record as a step: a switch is a vertical jump at the tick where it
-/// happens. Unknown regions are gaps.
+/// The region index of each record as a step. Unknown regions are gaps.
 fn region_steps(records: &[Record]) -> Vec<(f64, f64)> {
     let level = |r: &Record| REGIONS.iter().position(|n| *n == r.region).map_or(f64::NAN, |k| k as f64);
-    let mut points = Vec::with_capacity(2 * records.len());
+    steps(records.iter().map(|r| (r.t, level(r))))
+}
+
+/// Levels against time as a step: a switch is a vertical jump at the time it happens.
+fn steps(levels: impl Iterator<Item = (f64, f64)>) -> Vec<(f64, f64)> {
+    let mut points = Vec::new();
     let mut previous = f64::NAN;
-    for r in records {
-        let current = level(r);
+    for (t, current) in levels {
         if previous.is_finite() && current != previous {
-            points.push((r.t, previous));
+            points.push((t, previous));
         }
-        points.push((r.t, current));
+        points.push((t, current));
         previous = current;
     }
     points
@@ -492,10 +512,10 @@ fn format_log(v: &f64) -> String {
     format!("{v:.0e}")
 }
 
-/// The name of a level of [`Scale::Regions`]; ticks between levels stay blank.
-fn region_name(v: &f64) -> String {
+/// The name of a level of [`Scale::Levels`]; ticks between levels stay blank.
+fn level_name(names: &[&str], v: &f64) -> String {
     let k = v.round();
-    let name = REGIONS.get(k as usize).filter(|_| k >= 0.0 && (v - k).abs() < 1e-9);
+    let name = names.get(k as usize).filter(|_| k >= 0.0 && (v - k).abs() < 1e-9);
     name.map_or_else(String::new, |n| n.to_string())
 }
 

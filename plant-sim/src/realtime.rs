@@ -42,7 +42,10 @@ pub struct PlantSummary {
     pub tick_lateness_p50_us: f64,
     pub tick_lateness_p99_us: f64,
     pub tick_lateness_max_us: f64,
+    /// Integrator ticks, each publishing one true state.
     pub ticks: u64,
+    /// Feedback messages sent: one per tick but during a `feedback-stop` fault.
+    pub feedback_published: u64,
 }
 
 /// Capacity of the arrival record: about 50 minutes of commands at 330 Hz.
@@ -109,6 +112,7 @@ pub fn run(
         tick_lateness_p99_us: 0.0,
         tick_lateness_max_us: 0.0,
         ticks: 0,
+        feedback_published: 0,
     };
     let mut lateness = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
     let mut arrival_log: Vec<(u64, u64, u64)> =
@@ -234,6 +238,7 @@ pub fn run(
             applied_tau_r: applied.right,
             ..Default::default()
         })?;
+        summary.feedback_published += 1;
     }
 
     summary.commands_from_unpaired = commands.refused();

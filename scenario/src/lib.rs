@@ -13,6 +13,7 @@ mod error;
 mod hardware;
 mod kind;
 mod mocap;
+mod recorder;
 mod safe;
 mod sections;
 
@@ -20,6 +21,7 @@ pub use error::ConfigError;
 pub use hardware::*;
 pub use kind::ControllerKind;
 pub use mocap::*;
+pub use recorder::Recorder;
 pub use safe::Safe;
 pub use sections::*;
 
@@ -59,6 +61,8 @@ pub struct Scenario {
     pub mocap: Mocap,
     #[serde(default)]
     pub supervisor: Supervisor,
+    #[serde(default)]
+    pub recorder: Recorder,
     #[serde(default)]
     pub realtime: Realtime,
     /// Fault injection schedule (empty in production).
@@ -116,6 +120,7 @@ impl Scenario {
         self.daemon.validate("daemon")?;
         self.mocap.validate("mocap")?;
         self.supervisor.validate("supervisor")?;
+        self.recorder.validate("recorder")?;
         self.realtime.validate("realtime")?;
         for (i, fault) in self.faults.iter().enumerate() {
             fault.validate(&format!("faults[{i}]"))?;

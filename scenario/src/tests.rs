@@ -278,3 +278,19 @@ fn a_vrpn_reconnection_faster_than_the_pose_deadline_is_refused() {
     let text = VRPN.replace("[mocap.vrpn]", "[mocap.vrpn]\nreconnect_min_ms = 5.0");
     assert_refused(&text, "mocap.vrpn.reconnect_min_ms", "must exceed daemon.pose_deadline_ms");
 }
+
+#[test]
+fn recorder_keys_are_validated() {
+    for (key, value, needle) in [
+        ("live_host", "\"\"", "address"),
+        ("live_port", "0", "port"),
+        ("flush_interval_ms", "0", "> 0"),
+        ("scene_rate_hz", "2000", "at most 1000"),
+        ("path_window_s", "-1", "> 0"),
+    ] {
+        assert_refused(&format!("{GOOD}\n[recorder]\n{key} = {value}\n"), &format!("recorder.{key}"), needle);
+    }
+    let s = parse(&format!("{GOOD}\n[recorder]\nlive = true\nlive_port = 9000\n")).unwrap();
+    assert!(s.recorder.live && s.recorder.enabled);
+    assert_eq!(s.recorder.live_port, 9000);
+}

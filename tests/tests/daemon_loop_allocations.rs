@@ -71,7 +71,8 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
                 &stop,
                 &mut observe,
             )
-            .unwrap();
+            .unwrap()
+            .last;
             (cycles, at_warm_up, at_last, snapshot)
         })
     };

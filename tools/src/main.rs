@@ -56,6 +56,14 @@ enum Command {
         #[arg(long, default_value = "docs/faults.md")]
         doc: PathBuf,
     },
+    /// Writes one CSV per channel of a recording (`run.mcap`), for spreadsheets and pandas.
+    Export {
+        /// The recording.
+        mcap: PathBuf,
+        /// Directory for the CSV files; created if missing.
+        #[arg(long)]
+        out_dir: PathBuf,
+    },
     /// Combines the processes' reports in a run directory into summary.json.
     Summary {
         #[arg(long)]
@@ -110,9 +118,22 @@ fn main() -> anyhow::Result<()> {
                 (scenario::Interface::Odrive, false) => "odrive",
             };
             println!("hardware {hardware}");
+            // The recorder is never on the safety path: its death does not stop the run.
+            println!("recorder_enabled {}", full.recorder.enabled as u8);
+            println!("recorder optional");
             Ok(())
         }
         Command::FaultTable { rows, doc } => fault_table::run(&rows, &doc),
+        Command::Export { mcap, out_dir } => {
+            let recording = recording::read::Recording::open(&mcap)?;
+            if let Some(why) = &recording.truncated {
+                eprintln!("{}: the file ends early ({why}); exporting what it holds", mcap.display());
+            }
+            for file in recording::export::to_csv(&recording, &out_dir)? {
+                println!("{}", file.display());
+            }
+            Ok(())
+        }
         Command::Summary { run_dir, scenario, exits } => summary::run(&run_dir, &scenario, &exits),
     }
 }

@@ -1,0 +1,107 @@
+//! Reading a recording back: every message by channel, the metadata records, and whether the file
+//! was cut short (a killed recorder leaves its file without an end; what it wrote before reads).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use mcap::read::{LinearReader, MessageStream, Options};
+use mcap::records::Record;
+use serde_json::Value;
+
+use crate::channels::{JSON, SCENARIO_METADATA};
+
+/// One channel of a recording.
+#[derive(Debug, Default)]
+pub struct Channel {
+    pub schema_name: String,
+    pub schema_encoding: String,
+    pub message_encoding: String,
+    /// Each message's log time [ns since 1970] and payload, in file order.
+    pub messages: Vec<(u64, Vec<u8>)>,
+}
+
+#[derive(Debug)]
+pub struct Recording {
+    pub path: PathBuf,
+    /// By topic.
+    pub channels: BTreeMap<String, Channel>,
+    /// The metadata records by name.
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Why reading stopped before the file's end, if it did (a recorder killed mid-write).
+    pub truncated: Option<String>,
+}
+
+impl Recording {
+    pub fn open(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let mut recording =
+            Recording { path: path.to_path_buf(), channels: BTreeMap::new(), metadata: BTreeMap::new(), truncated: None };
+        let lenient = Options::IgnoreEndMagic.into();
+        for message in MessageStream::new_with_options(&bytes, lenient).with_context(|| format!("{}", path.display()))? {
+            match message {
+                Ok(m) => {
+                    let channel = recording.channels.entry(m.channel.topic.clone()).or_insert_with(|| Channel {
+                        schema_name: m.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                        schema_encoding: m.channel.schema.as_ref().map(|s| s.encoding.clone()).unwrap_or_default(),
+                        message_encoding: m.channel.message_encoding.clone(),
+                        messages: Vec::new(),
+                    });
+                    channel.messages.push((m.log_time, m.data.into_owned()));
+                }
+                Err(e) => {
+                    recording.truncated = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        for record in LinearReader::new_with_options(&bytes, lenient).with_context(|| format!("{}", path.display()))? {
+            match record {
+                Ok(Record::Metadata(m)) => {
+                    recording.metadata.insert(m.name, m.metadata);
+                }
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+        Ok(recording)
+    }
+
+    /// The JSON messages of `topic`, parsed, with their log times; empty if the recording has
+    /// no such channel.
+    pub fn json(&self, topic: &str) -> Result<Vec<(u64, Value)>> {
+        let Some(channel) = self.channels.get(topic) else { return Ok(Vec::new()) };
+        if channel.message_encoding != JSON {
+            bail!("{}: channel {topic} is {}, not JSON", self.path.display(), channel.message_encoding);
+        }
+        channel
+            .messages
+            .iter()
+            .enumerate()
+            .map(|(i, (t, data))| {
+                serde_json::from_slice(data)
+                    .map(|v| (*t, v))
+                    .with_context(|| format!("{}: {topic}, message {i}", self.path.display()))
+            })
+            .collect()
+    }
+
+    /// The scenario the run used, as its file's text.
+    pub fn scenario_toml(&self) -> Result<&str> {
+        self.metadata
+            .get(SCENARIO_METADATA)
+            .and_then(|m| m.get("toml"))
+            .map(String::as_str)
+            .with_context(|| format!("{}: no `{SCENARIO_METADATA}` metadata record", self.path.display()))
+    }
+}
+
+/// A number field of a JSON message; `null` (how JSON writes NaN) and absent fields are NaN.
+pub fn number(message: &Value, field: &str) -> f64 {
+    message.get(field).and_then(Value::as_f64).unwrap_or(f64::NAN)
+}
+
+/// An integer field (stamps, counters, codes); 0 if absent.
+pub fn integer(message: &Value, field: &str) -> u64 {
+    message.get(field).and_then(Value::as_u64).unwrap_or(0)
+}
