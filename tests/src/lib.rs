@@ -5,4 +5,5 @@ pub mod faults;
 pub mod latency;
 pub mod odrive_system;
 pub mod qp_oracle;
+pub mod supervised;
 pub mod system;

@@ -239,7 +239,7 @@ fn ctrl_c_to_the_process_group_stops_every_process_with_a_stop() {
         let text = std::fs::read_to_string(&out_path).unwrap();
         println!("{text}");
         let pids = supervised_pids(&text);
-        assert_eq!(pids.len(), 4, "the three processes and the stall probe: {text}");
+        assert_eq!(pids.len(), 5, "the recorder, the three processes and the stall probe: {text}");
         assert!(pids.iter().all(|&p| !alive(p)), "{presses} Ctrl-C: processes left running: {pids:?}");
         assert!(status.success(), "{presses} Ctrl-C: supervise.sh {status:?}");
         assert_eq!(last_command(&run_dir), ("STOP".into(), "shutdown".into()), "{presses} Ctrl-C");
