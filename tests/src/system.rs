@@ -162,6 +162,15 @@ impl Harness {
         Proc { name: name.to_string(), child: Some(child), status: None }
     }
 
+    /// Waits until process `name`'s log ([`Harness::spawn`]) contains `text`.
+    pub fn wait_for_log(&self, name: &str, text: &str) {
+        let start = Instant::now();
+        while !self.log(name).contains(text) {
+            assert!(start.elapsed() < Duration::from_secs(20), "{name} never logged {text:?}: {}", self.log(name));
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
     /// Waits until topic `T` has its publisher: the process that writes it is up.
     pub fn wait_ready<T: Message>(&self) {
         let ipc = Ipc::in_namespace("test-ready", &self.namespace).unwrap();

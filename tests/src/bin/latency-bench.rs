@@ -111,13 +111,19 @@ fn main() -> anyhow::Result<()> {
         ..Default::default()
     });
     eprintln!("system: {} s on {} ({})", cli.duration, cli.scenario.display(), cli.wait_strategy);
-    let system = system_run::run(
-        &Harness::new("bench-system"),
-        &scenario_path,
-        &cli.wait_strategy,
-        s.mocap.spin_before_due_us,
-        duration,
-    )?;
+    let run_system = |name: &str, record: bool| {
+        system_run::run(
+            &Harness::new(name),
+            &scenario_path,
+            &cli.wait_strategy,
+            s.mocap.spin_before_due_us,
+            duration,
+            record,
+        )
+    };
+    let (system, _) = run_system("bench-system", false)?;
+    eprintln!("system with the recorder: {} s", cli.duration);
+    let (recorded, recorder) = run_system("bench-recorded", true)?;
     let mut floors = Vec::new();
     for t in Transport::ALL {
         eprintln!("baseline {}: {} s", t.name(), cli.duration);
@@ -159,6 +165,7 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     let frames_lost = analysis::frames_lost(&system);
+    let recorder = recorder_cost(&system, &recorded, recorder.unwrap_or_default());
     let report = json!({
         "date": chrono_free_date(),
         "machine": analysis::machine(),
@@ -186,6 +193,7 @@ fn main() -> anyhow::Result<()> {
             "system": cpu(&system), "floor_iceoryx2": cpu(iox_run), "floor_uds": cpu(uds_run), "floor_udp": cpu(udp_run),
         },
         "odrive": odrive,
+        "recorder": recorder,
         "frames_sent": system.frames_sent,
         "frames_lost": frames_lost,
         "floor_frames": {
@@ -236,6 +244,24 @@ fn main() -> anyhow::Result<()> {
     )?;
     println!("wrote {} and {}", json_path.display(), png.display());
     Ok(())
+}
+
+/// The loop's figures without and with the recorder beside it (two runs of the same length), the
+/// recorder's CPU, and what it recorded of each channel.
+fn recorder_cost(without: &RunData, with: &RunData, recorder: serde_json::Value) -> serde_json::Value {
+    let figures = |run: &RunData| {
+        let (e2e, hops) = analysis::latencies(&run.traces);
+        json!({ "e2e_us": e2e, "hops_us": hops, "frames_lost": analysis::frames_lost(run) })
+    };
+    let recorder_cpu = with.cpu_percent.iter().find(|(n, _)| n == "recorder").map_or(f64::NAN, |(_, c)| *c);
+    json!({
+        "without": figures(without),
+        "with": figures(with),
+        "recorder_cpu_percent": recorder_cpu,
+        "channels": recorder["channels"],
+        "bytes": recorder["bytes"],
+        "drain_max_us": recorder["drain_max_us"],
+    })
 }
 
 /// Runs one baseline: sink, relay, source, each started once the previous one is listening.
@@ -386,6 +412,25 @@ fn print_table(
         }
         println!("emulated ODrive: link {}, cpu {}", o["link"], o["cpu_percent"]);
     }
+    let r = &report["recorder"];
+    println!("| the loop [us], without / with the recorder | count | p50 | p99 | p99.9 | max |");
+    println!("|---|---|---|---|---|---|");
+    let stats = |v: &serde_json::Value| -> Stats { serde_json::from_value(v.clone()).unwrap_or_default() };
+    let mut rows = vec![("end to end".to_string(), "e2e_us".to_string(), None)];
+    rows.extend(hops.as_array().iter().map(|(name, _)| (format!("hop: {name}"), "hops_us".to_string(), Some(*name))));
+    for (label, key, hop) in rows {
+        let pick = |side: &str| {
+            let v = &r[side][&key];
+            stats(hop.map_or(v, |h| &v[h]))
+        };
+        let (a, b) = (pick("without"), pick("with"));
+        println!(
+            "| {label} | {} / {} | {:.1} / {:.1} | {:.1} / {:.1} | {:.1} / {:.1} | {:.1} / {:.1} |",
+            a.count, b.count, a.p50, b.p50, a.p99, b.p99, a.p999, b.p999, a.max, b.max
+        );
+    }
+    println!("recorder: cpu {} %, {} bytes, longest pass {} us", r["recorder_cpu_percent"], r["bytes"], r["drain_max_us"]);
+    println!("recorder channels: {}", r["channels"]);
     println!("cpu % of one core: {}", report["cpu_percent"]);
     println!("frames sent {}, lost {}", report["frames_sent"], report["frames_lost"]);
     println!("ratios: {}", report["ratios"]);

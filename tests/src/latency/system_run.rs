@@ -9,14 +9,23 @@ use super::{RunData, Trace};
 use crate::system::{Harness, report};
 
 /// Runs plant-sim, daemon (with `wait_strategy`) and mocap-bridge (busy-waiting `bridge_spin_us`
-/// before each frame) for `duration` on `scenario`.
+/// before each frame) for `duration` on `scenario`; with `record`, the recorder beside them
+/// (started first, stopped last, as the supervisor does), whose `recorder.json` comes back too.
 pub fn run(
     h: &Harness,
     scenario: &Path,
     wait_strategy: &str,
     bridge_spin_us: f64,
     duration: Duration,
-) -> anyhow::Result<RunData> {
+    record: bool,
+) -> anyhow::Result<(RunData, Option<serde_json::Value>)> {
+    let mut recorder = record.then(|| {
+        let args = ["--scenario", scenario.to_str().unwrap(), "--run-dir", h.dir.to_str().unwrap()];
+        h.spawn("recorder", "recorder", &args)
+    });
+    if recorder.is_some() {
+        h.wait_for_log("recorder", "recording file=");
+    }
     let arrivals = h.dir.join("arrivals.csv");
     let sys = h.start_system_with(
         scenario,
@@ -24,29 +33,39 @@ pub fn run(
         &["--wait-strategy", wait_strategy],
         &["--spin-before-due-us", &bridge_spin_us.to_string()],
     );
-    let pids = [
+    let mut pids = vec![
         ("mocap-bridge".to_string(), sys.bridge.pid().unwrap_or(0) as u32),
         ("daemon".to_string(), sys.daemon.pid().unwrap_or(0) as u32),
         ("plant-sim".to_string(), sys.plant.pid().unwrap_or(0) as u32),
     ];
+    pids.extend(recorder.as_ref().map(|r| ("recorder".to_string(), r.pid().unwrap_or(0) as u32)));
     let cpu = CpuWindow::start(&pids);
     std::thread::sleep(duration);
     let cpu_percent = cpu.finish();
     let statuses = sys.stop();
     anyhow::ensure!(statuses.iter().all(|s| s.success()), "a process failed: {statuses:?}");
+    let recorded = match recorder.as_mut() {
+        Some(r) => {
+            r.signal(libc::SIGTERM);
+            anyhow::ensure!(r.wait(Duration::from_secs(10)).success(), "the recorder failed: {}", h.log("recorder"));
+            Some(report(&h.dir, "recorder.json"))
+        }
+        None => None,
+    };
 
     let mocap = report(&h.dir, "mocap.json");
     let daemon = report(&h.dir, "daemon.json");
     let delivered = ["poses_accepted", "poses_rejected"].iter().filter_map(|k| daemon[k].as_u64()).sum();
     let arrived = read_arrivals(&arrivals)?;
     let traces = read_commands(&h.dir.join("commands.csv"), &arrived)?;
-    Ok(RunData {
+    let data = RunData {
         traces,
         frames_sent: mocap["frames_published"].as_u64().unwrap_or(0),
         frames_delivered: delivered,
         frames_late: mocap["frames_skipped_late"].as_u64().unwrap_or(0),
         cpu_percent,
-    })
+    };
+    Ok((data, recorded))
 }
 
 /// `seq -> arrival` at the plant.
