@@ -388,6 +388,10 @@ where
     let style = line.color.stroke_width(width);
     let pieces = line.points.split(|(x, y)| !(x.is_finite() && y.is_finite() && shows(*y)));
     chart.draw_series(pieces.filter(|p| !p.is_empty()).map(|p| PathElement::new(p.to_vec(), style)))?;
+    // A line with nothing to show (a value a recording does not hold) gets no legend entry.
+    if !line.points.iter().any(|(x, y)| x.is_finite() && y.is_finite() && shows(*y)) {
+        return Ok(());
+    }
     let legend = line.color.stroke_width(2);
     chart
         .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())?

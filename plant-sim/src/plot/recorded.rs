@@ -139,8 +139,17 @@ impl Recorded {
         let modes: Vec<&str> = CommandMode::ALL.iter().map(|m| m.name()).collect();
         let reasons: Vec<&str> = StopReason::ALL.iter().map(|m| m.name()).collect();
         let plant_modes: Vec<&str> = PlantMode::ALL.iter().map(|m| m.name()).collect();
-        let level = |messages: &[Value], stamp: &str, field: &str| {
-            steps(messages.iter().map(|m| (self.t(integer(m, stamp)), integer(m, field) as f64)))
+        // A code field of `messages` as a step over its named levels.
+        let levels = |y_desc, names, color, messages: &[Value], stamp: &str, field: &str| Panel {
+            y_desc,
+            lines: vec![Line {
+                label: field.to_string(),
+                color,
+                points: steps(messages.iter().map(|m| (self.t(integer(m, stamp)), integer(m, field) as f64))),
+            }],
+            scale: Scale::Levels(names),
+            reference: None,
+            legend: false,
         };
         let counter = |name: &str, color| Line {
             label: name.to_string(),
@@ -148,35 +157,9 @@ impl Recorded {
             points: self.status.iter().map(|s| (self.t(integer(s, "time_ns")), integer(s, name) as f64)).collect(),
         };
         let panels = [
-            Panel {
-                y_desc: "daemon mode",
-                lines: vec![Line { label: "mode".into(), color: TAB_BLUE, points: level(&self.commands, "publish_time_ns", "mode") }],
-                scale: Scale::Levels(&modes),
-                reference: None,
-                legend: false,
-            },
-            Panel {
-                y_desc: "stop reason",
-                lines: vec![Line {
-                    label: "stop reason".into(),
-                    color: TAB_RED,
-                    points: level(&self.commands, "publish_time_ns", "stop_reason"),
-                }],
-                scale: Scale::Levels(&reasons),
-                reference: None,
-                legend: false,
-            },
-            Panel {
-                y_desc: "motors",
-                lines: vec![Line {
-                    label: "plant mode".into(),
-                    color: TAB_PURPLE,
-                    points: level(&self.feedback, "time_ns", "plant_mode"),
-                }],
-                scale: Scale::Levels(&plant_modes),
-                reference: None,
-                legend: false,
-            },
+            levels("daemon mode", &modes, TAB_BLUE, &self.commands, "publish_time_ns", "mode"),
+            levels("stop reason", &reasons, TAB_RED, &self.commands, "publish_time_ns", "stop_reason"),
+            levels("motors", &plant_modes, TAB_PURPLE, &self.feedback, "time_ns", "plant_mode"),
             Panel {
                 y_desc: "count",
                 lines: vec![
