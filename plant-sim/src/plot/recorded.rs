@@ -258,3 +258,30 @@ impl Recorded {
         Ok(0.0..if t1 > 0.0 { t1 } else { 1.0 })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use controller::ControllerKind;
+
+    use super::*;
+
+    /// The polar coordinates the figures of a recording show are the ones the controller works
+    /// with: on an offline run of the paper's law (exact state), the observer on the poses
+    /// gives the controller's own `rho`, `alpha`, `psi` at every tick before it holds.
+    #[test]
+    fn the_observers_polar_coordinates_are_the_controllers() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper-experiment.toml");
+        let s = Scenario::load(path).unwrap();
+        let records = crate::offline::simulate(&s, ControllerKind::ClfCbfQp, 10.0);
+        let mut polar = PolarObserver::default();
+        let mut compared = 0;
+        for r in records.iter().take_while(|r| r.region != ActiveRegion::Hold.name()) {
+            let (rho, alpha, psi) = polar.update(&s.goal, r.x, r.y, r.theta);
+            for (name, ours, theirs) in [("rho", rho, r.rho), ("alpha", alpha, r.alpha), ("psi", psi, r.psi)] {
+                assert!((ours - theirs).abs() < 1e-12, "t {}: {name} {ours} against {theirs}", r.t);
+            }
+            compared += 1;
+        }
+        assert!(compared > 1000, "{compared} ticks before the hold");
+    }
+}
