@@ -93,7 +93,11 @@ log "scenario $scenario, run directory $run_dir, namespace $ROBOT_IPC_NAMESPACE"
 # `hardware.odrive.emulated`, the emulator first (the robot behind a pseudo-terminal).
 # The recorder first, so it sees every message, and stopped last, so it sees the final ones.
 names=()
-[ "$(policy recorder_enabled)" = 1 ] && names+=(recorder)
+if [ "$(policy recorder_enabled)" = 1 ]; then
+  names+=(recorder)
+elif [ -n "$live" ]; then
+  log "--live ignored: the scenario sets recorder.enabled = false"
+fi
 case "$(policy hardware)" in
   sim) names+=(plant-sim) ;;
   odrive-emulated) names+=(odrive-emulator actuator) ;;
@@ -105,7 +109,7 @@ pty="$run_dir/odrive.pty"
 device_arg=""
 [ "$(policy hardware)" = odrive-emulated ] && device_arg="--device $pty"
 declare -A pid status restarts ready_topic command
-ready_topic=([recorder]="log:recording file=" [plant-sim]=truth [odrive-emulator]=truth [actuator]=feedback [vrpn-sim-server]="log:listening on"
+ready_topic=([recorder]="log:recording to" [plant-sim]=truth [odrive-emulator]=truth [actuator]=feedback [vrpn-sim-server]="log:listening on"
   [daemon]=command [mocap-bridge]=pose)
 command=(
   [recorder]="$bin/recorder --scenario $scenario --run-dir $run_dir $live"
@@ -206,9 +210,14 @@ finish() {
   for n in "${names[@]}"; do exits+=("$n=${status[$n]:-255}:${restarts[$n]}"); done
   "$tool" summary --run-dir "$run_dir" --scenario "$scenario" --exit "${exits[@]}" || rc=1
   # The figures of the run, from its recording (a plotting failure is reported, not the run's).
-  if [ -s "$run_dir/run.mcap" ]; then
-    "$bin/plant-sim" plot --from-mcap "$run_dir/run.mcap" --out-dir "$run_dir" >>"$run_dir/supervisor.log" 2>&1 \
-      && log "plots rendered into $run_dir" || log "plotting $run_dir/run.mcap failed (see $run_dir/supervisor.log)"
+  # The plotter reads the whole file into memory: a long run's is left to plot by hand, and the
+  # step is bounded in time (Ctrl-C is ignored from here on).
+  local mcap="$run_dir/run.mcap" plot_limit=$((256 * 1024 * 1024))
+  if [ -s "$mcap" ] && [ "$(stat -c %s "$mcap")" -gt "$plot_limit" ]; then
+    log "$mcap is over 256 MB: plot it by hand (plant-sim plot --from-mcap)"
+  elif [ -s "$mcap" ]; then
+    timeout 120 "$bin/plant-sim" plot --from-mcap "$mcap" --out-dir "$run_dir" >>"$run_dir/supervisor.log" 2>&1 \
+      && log "plots rendered into $run_dir" || log "plotting $mcap failed (see $run_dir/supervisor.log)"
   fi
   for n in "${names[@]}"; do [ "${status[$n]:-255}" = 0 ] || rc=1; done
   rm -f "$lock"
@@ -223,7 +232,12 @@ probe_pid=$!
 log "stall-probe running (pid $probe_pid)"
 
 for n in "${names[@]}"; do
-  start "$n" || exit 1
+  if ! start "$n"; then
+    [ "$(policy "$n")" = optional ] && [ "$stopping" = 0 ] || exit 1
+    stop "$n"
+    status[$n]=${status[$n]:-1}
+    log "$n is optional: the run goes on without it"
+  fi
 done
 log "all processes ready${duration:+, running for $duration s}"
 

@@ -69,11 +69,15 @@ impl Qos {
     }
 }
 
-/// The buffer of a recording subscriber ([`Ipc::recording_receiver`]): half a second of the
-/// fastest topic (1 kHz), so a recorder that is descheduled for a VM pause loses nothing, while
-/// every other subscriber keeps its topic's own [`Qos::buffer`]. The service's maximum, so it
-/// sizes the publishers' shared memory (8 subscribers x 512 samples of at most 192 bytes: under 1 MB a topic).
-pub const RECORDING_BUFFER: usize = 512;
+/// The buffer of a recording subscriber ([`Ipc::recording_receiver_from`]): a quarter second of
+/// the fastest topic (1 kHz), so a recorder descheduled for a VM pause loses nothing, while every
+/// other subscriber keeps its topic's own [`Qos::buffer`]. It is the service's maximum, so it
+/// sizes every publisher's sample pool (iceoryx2 provisions each of the 8 subscriber slots at the
+/// maximum): for the largest message (192 bytes) about 400 KB a topic, mapped and locked
+/// (`mlockall`) by every process that opens the topic, and mapped by a subscriber when a new
+/// publisher appears. Deeper costs the real-time processes memory and the publisher more samples
+/// to reclaim after a recorder stall; shallower, recordings lost to a recorder's pause.
+pub const RECORDING_BUFFER: usize = 256;
 
 /// The iceoryx2 configuration of the namespace in [`NAMESPACE_ENV`] (default `robot`). Built in
 /// code so no config file is needed; every process computes the same one.
@@ -220,10 +224,10 @@ impl Ipc {
         self.receiver_with::<T>(None, T::QOS.buffer)
     }
 
-    /// A reader of topic `T` from any publisher with the deep [`RECORDING_BUFFER`]: it may
-    /// fall half a second behind before it loses the oldest samples (the recorder).
-    pub fn recording_receiver<T: Message>(&self) -> Result<Receiver<T>, IpcError> {
-        self.receiver_with::<T>(None, RECORDING_BUFFER)
+    /// [`Ipc::receiver_from`] with the deep [`RECORDING_BUFFER`] (the recorder): it may fall a
+    /// quarter second behind before it loses the oldest samples.
+    pub fn recording_receiver_from<T: Message>(&self, writer: &str) -> Result<Receiver<T>, IpcError> {
+        self.receiver_with::<T>(Some(writer_name(writer, &self.token)), RECORDING_BUFFER)
     }
 
     /// A reader of topic `T` that takes samples only from node `writer` of this run (the

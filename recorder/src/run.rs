@@ -51,14 +51,17 @@ struct Taps {
 }
 
 impl Taps {
-    fn new(ipc: &Ipc) -> Result<Self> {
+    /// Each topic from the node that writes it in this run (the nodes' names are the ones their
+    /// processes give `Ipc::new`; the plant and the ODrive emulator both write the truth as
+    /// `plant-sim`).
+    fn new(ipc: &Ipc, scenario: &Scenario) -> Result<Self> {
         Ok(Self {
-            pose: Tap::new(ipc)?,
-            bodies: Tap::new(ipc)?,
-            command: Tap::new(ipc)?,
-            feedback: Tap::new(ipc)?,
-            truth: Tap::new(ipc)?,
-            status: Tap::new(ipc)?,
+            pose: Tap::new(ipc, "mocap-bridge")?,
+            bodies: Tap::new(ipc, "mocap-bridge")?,
+            command: Tap::new(ipc, "daemon")?,
+            feedback: Tap::new(ipc, scenario.hardware.interface.feedback_node())?,
+            truth: Tap::new(ipc, "plant-sim")?,
+            status: Tap::new(ipc, "daemon-telemetry")?,
         })
     }
 
@@ -96,8 +99,9 @@ impl Clock {
         Self { unix_minus_monotonic_ns: realtime_ns() as i128 - monotonic_ns() as i128 }
     }
 
+    /// Saturating: a garbage stamp maps to the end of the range, never wraps.
     fn unix_ns(&self, monotonic: u64) -> u64 {
-        (monotonic as i128 + self.unix_minus_monotonic_ns).max(0) as u64
+        (monotonic as i128 + self.unix_minus_monotonic_ns).clamp(0, u64::MAX as i128) as u64
     }
 }
 
@@ -124,7 +128,7 @@ pub fn run(
         CLOCK_METADATA,
         BTreeMap::from([("unix_minus_monotonic_ns".into(), clock.unix_minus_monotonic_ns.to_string())]),
     )?;
-    let mut taps = Taps::new(&ipc)?;
+    let mut taps = Taps::new(&ipc, scenario)?;
     let mut scene = Scene::new(scenario);
     let r = &scenario.recorder;
     let server = if live {
@@ -132,13 +136,21 @@ pub fn run(
             .name("robot")
             .bind(r.live_host.clone(), r.live_port)
             .start_blocking()
-            .with_context(|| format!("starting the live view on {}:{}", r.live_host, r.live_port))?;
+            .with_context(|| {
+                format!(
+                    "{}: recorder.live_host, recorder.live_port: cannot serve the live view on {}:{}",
+                    scenario_path.display(),
+                    r.live_host,
+                    r.live_port
+                )
+            })?;
         tracing::info!(host = %r.live_host, port = handle.port(), "live view: connect Foxglove to ws://{}:{}", r.live_host, handle.port());
         Some(handle)
     } else {
         None
     };
-    tracing::info!(file = %file.display(), "recording");
+    // The supervisor's readiness check reads this line; stdout, so no log filter hides it.
+    println!("recording to {}", file.display());
 
     let mut summary = RecorderSummary {
         file: file.display().to_string(),

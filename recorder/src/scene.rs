@@ -99,7 +99,7 @@ impl Scene {
 
     /// A true state, at the scene rate; one per path step joins the path.
     pub fn truth(&mut self, s: &PlantState, unix_ns: u64) {
-        if s.time_ns < self.next_truth_ns {
+        if s.time_ns < self.next_truth_ns || ![s.x, s.y, s.theta].iter().all(|v| v.is_finite()) {
             return;
         }
         self.next_truth_ns = s.time_ns + self.truth_step_ns;

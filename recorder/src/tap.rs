@@ -1,6 +1,7 @@
-//! One topic into one channel: a deep, non-blocking subscription ([`Ipc::recording_receiver`]:
-//! the publishers never wait for it; when it falls half a second behind it loses the oldest
-//! samples), each sample logged as JSON under its own stamp, and what was lost counted.
+//! One topic into one channel: a deep, non-blocking subscription to this run's writer of the
+//! topic ([`Ipc::recording_receiver_from`]: the publishers never wait for it; when it falls a
+//! quarter second behind it loses the oldest samples), each sample logged as JSON under its own
+//! stamp, and what was lost or refused counted.
 
 use std::sync::Arc;
 
@@ -28,6 +29,9 @@ pub struct TapCounts {
     pub restarts: u64,
     /// The first number seen: above the publisher's first, the recorder started late.
     pub first_seq: Option<u64>,
+    /// Samples of a publisher other than this run's writer of the topic (a stray or rogue
+    /// process): refused, not recorded; its processes refuse them too.
+    pub unpaired: u64,
 }
 
 pub struct Tap<T: Recorded> {
@@ -39,8 +43,9 @@ pub struct Tap<T: Recorded> {
 }
 
 impl<T: Recorded> Tap<T> {
-    pub fn new(ipc: &Ipc) -> Result<Self> {
-        let receiver = ipc.recording_receiver::<T>()?;
+    /// Records what node `writer` of this run publishes on `T`'s topic.
+    pub fn new(ipc: &Ipc, writer: &str) -> Result<Self> {
+        let receiver = ipc.recording_receiver_from::<T>(writer)?;
         let channel = ChannelBuilder::new(topic::<T>())
             .message_encoding(JSON)
             .schema(Schema::new(schema_name::<T>(), JSON_SCHEMA, json_schema::<T>()))
@@ -65,6 +70,7 @@ impl<T: Recorded> Tap<T> {
         if n >= RECORDING_BUFFER {
             self.counts.buffer_full += 1;
         }
+        self.counts.unpaired = self.receiver.refused();
         Ok(n)
     }
 

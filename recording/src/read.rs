@@ -37,7 +37,8 @@ impl Recording {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         let mut recording =
             Recording { path: path.to_path_buf(), channels: BTreeMap::new(), metadata: BTreeMap::new(), truncated: None };
-        let lenient = Options::IgnoreEndMagic.into();
+        // A file cut short has no end magic; a chunk that does not match its CRC ends the read.
+        let lenient = Options::IgnoreEndMagic | Options::ValidateChunkCrcs;
         for message in MessageStream::new_with_options(&bytes, lenient).with_context(|| format!("{}", path.display()))? {
             match message {
                 Ok(m) => {

@@ -138,6 +138,12 @@ impl Scenario {
     /// Relations between sections: each error names the key to change.
     fn cross_check(&self) -> Result<(), (String, String)> {
         let fail = |key: &str, reason: String| Err((key.to_string(), reason));
+        if self.recorder.scene_rate_hz > self.plant.rate_hz {
+            return fail(
+                "recorder.scene_rate_hz",
+                format!("must be at most plant.rate_hz ({}), got {}", self.plant.rate_hz, self.recorder.scene_rate_hz),
+            );
+        }
         for (what, key, x, y) in [
             ("start", "initial", self.initial.x_m, self.initial.y_m),
             ("goal", "goal", self.goal.x_m, self.goal.y_m),

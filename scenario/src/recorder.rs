@@ -17,12 +17,14 @@ pub struct Recorder {
     /// The address the live view listens on: the loopback interface unless the lab wants it
     /// reachable (the WebSocket has no authentication).
     pub live_host: String,
+    /// The live view's TCP port; one live view per host and port (namespaces do not separate
+    /// them).
     pub live_port: u16,
     /// The open chunk is written to the file this often [ms]: a killed recorder loses at most
     /// this much of the run.
     pub flush_interval_ms: f64,
-    /// The 3D views derived from the true state (its pose and frame) at this rate [Hz]; the
-    /// true state itself is recorded at the plant's full rate.
+    /// The 3D views derived from the true state (its pose and frame) at this rate [Hz], at most
+    /// `plant.rate_hz`; the true state itself is recorded at the plant's full rate.
     pub scene_rate_hz: f64,
     /// The path shown in the 3D view: the last this many seconds of the true pose.
     pub path_window_s: f64,
@@ -48,9 +50,6 @@ impl Recorder {
         require(self.live_port > 0, s, "live_port", || "must be a port number in 1..65535".into())?;
         duration(s, "flush_interval_ms", self.flush_interval_ms, 1e6)?;
         positive(s, "scene_rate_hz", self.scene_rate_hz)?;
-        require(self.scene_rate_hz <= 1000.0, s, "scene_rate_hz", || {
-            format!("must be at most 1000 (the plant's rate), got {}", self.scene_rate_hz)
-        })?;
         positive(s, "path_window_s", self.path_window_s)?;
         require(self.path_window_s <= 3600.0, s, "path_window_s", || {
             format!("must be at most an hour, got {}", self.path_window_s)

@@ -285,7 +285,7 @@ fn recorder_keys_are_validated() {
         ("live_host", "\"\"", "address"),
         ("live_port", "0", "port"),
         ("flush_interval_ms", "0", "> 0"),
-        ("scene_rate_hz", "2000", "at most 1000"),
+        ("scene_rate_hz", "2000", "at most plant.rate_hz"),
         ("path_window_s", "-1", "> 0"),
     ] {
         assert_refused(&format!("{GOOD}\n[recorder]\n{key} = {value}\n"), &format!("recorder.{key}"), needle);

@@ -9,9 +9,11 @@ to where the writing stopped.
 """
 
 import json
+import struct
 import sys
 
 import jsonschema
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
@@ -57,15 +59,16 @@ def main(path):
                         count=0,
                         invalid=0,
                         first_error=None,
-                        log_time_not_publish_time=0,
-                        log_time_not_stamp=0,
+                        not_at_stamp=0,
                         first_log_time=None,
                         last_log_time=None,
                         seq=[],
                         end_of_stream=0,
                     )
                     if schema and schema.encoding == "jsonschema":
-                        validators[record.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+                        text = json.loads(schema.data)
+                        jsonschema.Draft202012Validator.check_schema(text)
+                        validators[record.id] = jsonschema.Draft202012Validator(text)
                     elif schema and schema.encoding == "protobuf":
                         decoders[record.id] = protobuf.decoder_for(record.message_encoding, schema)
                 elif isinstance(record, Metadata):
@@ -73,8 +76,13 @@ def main(path):
                     if record.name == "clock":
                         offset = int(record.metadata["unix_minus_monotonic_ns"])
                 elif isinstance(record, Message):
+                    if offset is None:
+                        raise ValueError("a message before the clock metadata record")
                     check(report, channels[record.channel_id], record, validators, decoders, offset)
-        except Exception as e:  # the end of a file cut short
+        # A file cut short ends mid-record, or in the chunk being written, whose length the
+        # writer fills in only when it closes it (all ones until then); anything else (a bad
+        # CRC, a message of an unknown channel) fails the script.
+        except (EndOfFile, struct.error, RecordLengthLimitExceeded) as e:
             report["error"] = f"{type(e).__name__}: {e}"
     for entry in report["channels"].values():
         seq = entry.pop("seq")
@@ -90,15 +98,13 @@ def check(report, channel, record, validators, decoders, offset):
     entry["count"] += 1
     entry["first_log_time"] = entry["first_log_time"] or record.log_time
     entry["last_log_time"] = record.log_time
-    if record.log_time != record.publish_time:
-        entry["log_time_not_publish_time"] += 1
     try:
         if channel.id in validators:
             message = json.loads(record.data)
             validators[channel.id].validate(message)
-            stamp = STAMPS.get(channel.topic)
-            if stamp and offset is not None and record.log_time != field(message, stamp) + offset:
-                entry["log_time_not_stamp"] += 1
+            at = field(message, STAMPS[channel.topic]) + offset
+            if (record.log_time, record.publish_time) != (at, at):
+                entry["not_at_stamp"] += 1
             if "seq" in message:
                 entry["seq"].append(message["seq"])
             if channel.topic == "/robot/mocap/pose" and message["quality"] & END_OF_STREAM:

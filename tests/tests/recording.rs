@@ -50,8 +50,7 @@ fn assert_all_valid(r: &Value) {
     for (topic, c) in r["channels"].as_object().unwrap() {
         assert!(c["schema"].is_string(), "{topic} has no schema: {c}");
         assert_eq!(c["invalid"], 0, "{topic}: {c}");
-        assert_eq!(c["log_time_not_publish_time"], 0, "{topic}: {c}");
-        assert_eq!(c["log_time_not_stamp"], 0, "{topic}: {c}");
+        assert_eq!(c["not_at_stamp"], 0, "{topic}: log and publish time are the message's stamp: {c}");
     }
     for topic in ["/scene", "/tf", "/robot/pose/measured", "/robot/pose/truth", "/robot/path"] {
         assert!(count(r, topic, "count") > 0, "no {topic} for the 3D panel");
@@ -71,6 +70,7 @@ fn a_supervised_run_is_recorded_whole() {
     assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{summary}");
     assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
     assert_eq!(summary["exit_status"]["recorder"]["status"], 0, "{summary}");
+    assert_eq!(summary["recording"]["seq_gaps"], 0, "the run's summary shows the recording: {summary}");
 
     let r = check_mcap(&python, &run);
     assert!(r["error"].is_null(), "a finished file reads to its end: {}", r["error"]);
@@ -78,8 +78,10 @@ fn a_supervised_run_is_recorded_whole() {
     let recorder = report(&run, "recorder.json");
     let (daemon, mocap, plant) = (report(&run, "daemon.json"), report(&run, "mocap.json"), report(&run, "plant.json"));
     for (topic, c) in recorder["channels"].as_object().unwrap() {
-        // The recorder counted what it wrote and lost; at the default rate it loses nothing.
-        assert_eq!((&c["seq_gaps"], &c["buffer_full"]), (&0.into(), &0.into()), "{topic}: {c}");
+        // The recorder counted what it wrote, lost and refused; at the default rate it loses
+        // nothing, and only this run's processes publish.
+        let zero = Value::from(0);
+        assert_eq!((&c["seq_gaps"], &c["buffer_full"], &c["unpaired"]), (&zero, &zero, &zero), "{topic}: {c}");
         let read = r["channels"][topic]["count"].as_u64().unwrap_or(0);
         assert_eq!(c["recorded"].as_u64().unwrap(), read, "{topic}: the recorder's count against the file's");
     }
@@ -131,7 +133,9 @@ fn a_killed_recorder_leaves_a_readable_file_and_an_unharmed_loop() {
     let Some(python) = python() else { return };
     let _serial = serial();
     let h = Harness::new("record-killed");
-    let scenario = h.scenario_with("");
+    // A flush interval well below the time a 1 MiB chunk takes to fill (about a second), so the
+    // bound below holds only if the recorder's own flushes reach the file.
+    let scenario = h.scenario_with("[recorder]\nflush_interval_ms = 200\n");
     let flush_ns = (scenario::Scenario::load(&scenario).unwrap().recorder.flush_interval_ms * 1e6) as u64;
     let mut sup = Supervised::start(&h, &scenario, 10, &[]);
     sup.wait_ready();

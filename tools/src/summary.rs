@@ -135,6 +135,7 @@ pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<
     if let (Some(s), Some(e)) = (summary.as_object_mut(), explained.as_object()) {
         s.extend(e.clone());
     }
+    summary["recording"] = recording(&read(run_dir, "recorder.json"));
     std::fs::write(run_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
 
     let f = |v: &Value| v.as_f64().map_or("n/a".to_string(), |x| format!("{x:.4}"));
@@ -179,8 +180,34 @@ pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<
             "  WARNING: the pose stream reset its numbering and stayed untrusted: the robot stood stopped"
         );
     }
+    let r = &summary["recording"];
+    if !r.is_null() {
+        println!(
+            "  recording: {} messages in {} bytes; lost {} (sequence gaps), {} full buffers, {} refused from unpaired publishers",
+            n(&r["recorded"]),
+            n(&r["bytes"]),
+            n(&r["seq_gaps"]),
+            n(&r["buffer_full"]),
+            n(&r["unpaired"])
+        );
+    }
     for (name, e) in &exit_status {
         println!("  {name}: {} (restarts {})", e["meaning"].as_str().unwrap_or(""), e["restarts"]);
     }
     Ok(())
+}
+
+/// The recorder's counts over every channel (`recorder.json`), so a lossy recording shows in the
+/// run's summary; null without a recorder (or when it died before writing them).
+fn recording(recorder: &Value) -> Value {
+    let Some(channels) = recorder["channels"].as_object() else { return Value::Null };
+    let total = |key: &str| channels.values().filter_map(|c| c[key].as_u64()).sum::<u64>();
+    json!({
+        "file": recorder["file"],
+        "bytes": recorder["bytes"],
+        "recorded": total("recorded"),
+        "seq_gaps": total("seq_gaps"),
+        "buffer_full": total("buffer_full"),
+        "unpaired": total("unpaired"),
+    })
 }

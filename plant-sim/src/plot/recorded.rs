@@ -57,7 +57,13 @@ impl Recorded {
         let values = |topic: String| -> Result<Vec<Value>> {
             Ok(recording.json(&topic)?.into_iter().map(|(_, v)| v).collect())
         };
-        let truth = values(topic::<PlantState>())?;
+        // By stamp: the file holds them in arrival order, and a stale-feedback fault stamps
+        // feedback in the past (the pairing below looks up the latest at or before a command).
+        let by_stamp = |mut v: Vec<Value>, stamp: &str| {
+            v.sort_by_key(|m| integer(m, stamp));
+            v
+        };
+        let truth = by_stamp(values(topic::<PlantState>())?, "time_ns");
         let commands = values(topic::<TorqueCommand>())?;
         let t0 = [truth.first().map(|s| integer(s, "time_ns")), commands.first().map(|c| integer(c, "publish_time_ns"))]
             .into_iter()
@@ -67,7 +73,7 @@ impl Recorded {
         Ok(Self {
             truth,
             commands,
-            feedback: values(topic::<ActuatorFeedback>())?,
+            feedback: by_stamp(values(topic::<ActuatorFeedback>())?, "time_ns"),
             status: values(topic::<DaemonStatus>())?,
             poses: values(topic::<MocapPose>())?,
             t0,

@@ -24,7 +24,7 @@ pub fn run(
         h.spawn("recorder", "recorder", &args)
     });
     if recorder.is_some() {
-        h.wait_for_log("recorder", "recording file=");
+        h.wait_for_log("recorder", "recording to");
     }
     let arrivals = h.dir.join("arrivals.csv");
     let sys = h.start_system_with(
