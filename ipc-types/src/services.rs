@@ -237,7 +237,11 @@ impl Ipc {
         self.receiver_with::<T>(Some(writer_name(writer, &self.token)), T::QOS.buffer)
     }
 
-    fn receiver_with<T: Message>(&self, writer: Option<String>, buffer: usize) -> Result<Receiver<T>, IpcError> {
+    fn receiver_with<T: Message>(
+        &self,
+        writer: Option<String>,
+        buffer: usize,
+    ) -> Result<Receiver<T>, IpcError> {
         let service = self.data_service::<T>()?;
         let subscriber = service
             .subscriber_builder()

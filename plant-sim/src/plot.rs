@@ -455,8 +455,9 @@ fn figure(
 /// machine. Register it before drawing text with the "sans-serif" family.
 pub fn register_font() -> Result<()> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
-    let registered = *REGISTERED
-        .get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular()).is_ok());
+    let registered = *REGISTERED.get_or_init(|| {
+        plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular()).is_ok()
+    });
     if registered { Ok(()) } else { bail!("the embedded DejaVu Sans is not a usable TrueType font") }
 }
 

@@ -7,7 +7,10 @@ use anyhow::Context;
 use clap::Parser;
 
 #[derive(Parser)]
-#[command(version, about = "Records every topic of the running system to RUN_DIR/run.mcap (and serves it live)")]
+#[command(
+    version,
+    about = "Records every topic of the running system to RUN_DIR/run.mcap (and serves it live)"
+)]
 struct Args {
     #[arg(long)]
     scenario: PathBuf,
@@ -23,7 +26,8 @@ fn main() -> anyhow::Result<()> {
     let process = ipc_types::process::Process::start();
     let scenario = scenario::Scenario::load(&args.scenario)?;
     let live = args.live || scenario.recorder.live;
-    let summary = recorder::run::run(&scenario, &args.scenario, &args.run_dir, live, || process.shutdown_requested())?;
+    let summary =
+        recorder::run::run(&scenario, &args.scenario, &args.run_dir, live, || process.shutdown_requested())?;
     let out = args.run_dir.join("recorder.json");
     std::fs::write(&out, serde_json::to_string_pretty(&summary)? + "\n")
         .with_context(|| format!("writing {}", out.display()))?;

@@ -8,7 +8,9 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use foxglove::{McapCompression, McapWriteOptions, McapWriter, WebSocketServer};
 use ipc_types::clock::{monotonic_ns, realtime_ns, sleep_until_ns};
-use ipc_types::messages::{ActuatorFeedback, DaemonStatus, MocapPose, PlantState, TorqueCommand, TrackedBodyPose};
+use ipc_types::messages::{
+    ActuatorFeedback, DaemonStatus, MocapPose, PlantState, TorqueCommand, TrackedBodyPose,
+};
 use ipc_types::services::Ipc;
 use recording::channels::{CLOCK_METADATA, SCENARIO_METADATA, topic};
 use scenario::Scenario;
@@ -114,12 +116,14 @@ pub fn run(
 ) -> Result<RecorderSummary> {
     let ipc = Ipc::new("recorder")?;
     let file = run_dir.join(FILE);
-    let options = McapWriteOptions::new().compression(Some(McapCompression::Lz4)).chunk_size(Some(CHUNK_BYTES));
+    let options =
+        McapWriteOptions::new().compression(Some(McapCompression::Lz4)).chunk_size(Some(CHUNK_BYTES));
     let writer = McapWriter::with_options(options)
         .create_new_buffered_file(&file)
         .with_context(|| format!("creating {}", file.display()))?;
     let clock = Clock::now();
-    let toml = std::fs::read_to_string(scenario_path).with_context(|| format!("reading {}", scenario_path.display()))?;
+    let toml = std::fs::read_to_string(scenario_path)
+        .with_context(|| format!("reading {}", scenario_path.display()))?;
     writer.write_metadata(
         SCENARIO_METADATA,
         BTreeMap::from([("toml".into(), toml), ("path".into(), scenario_path.display().to_string())]),

@@ -51,7 +51,13 @@ impl<T: Recorded> Tap<T> {
             .schema(Schema::new(schema_name::<T>(), JSON_SCHEMA, json_schema::<T>()))
             .build_raw()
             .with_context(|| format!("creating channel {}", topic::<T>()))?;
-        Ok(Self { receiver, channel, last_seq: None, json: Vec::with_capacity(1024), counts: TapCounts::default() })
+        Ok(Self {
+            receiver,
+            channel,
+            last_seq: None,
+            json: Vec::with_capacity(1024),
+            counts: TapCounts::default(),
+        })
     }
 
     /// Logs every waiting sample; `each` sees it too (the 3D views). `to_unix_ns` maps the
@@ -63,7 +69,8 @@ impl<T: Recorded> Tap<T> {
             self.count_seq(msg.seq());
             self.json.clear();
             serde_json::to_writer(&mut self.json, &msg).context("serializing a message")?;
-            self.channel.log_with_meta(&self.json, PartialMetadata::with_log_time(to_unix_ns(msg.stamp_ns())));
+            self.channel
+                .log_with_meta(&self.json, PartialMetadata::with_log_time(to_unix_ns(msg.stamp_ns())));
             self.counts.recorded += 1;
             each(&msg);
         }

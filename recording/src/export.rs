@@ -19,13 +19,15 @@ pub fn to_csv(recording: &Recording, out_dir: &Path) -> Result<Vec<PathBuf>> {
             continue;
         }
         let file = out_dir.join(format!("{}.csv", topic.trim_start_matches('/').replace('/', "_")));
-        let mut out = csv::Writer::from_path(&file).with_context(|| format!("creating {}", file.display()))?;
+        let mut out =
+            csv::Writer::from_path(&file).with_context(|| format!("creating {}", file.display()))?;
         let mut header: Option<Vec<String>> = None;
         for (log_time, message) in recording.json(topic)? {
             let mut cells = Vec::new();
             flatten("", &message, &mut cells);
             if header.is_none() {
-                let names = std::iter::once("log_time_ns".to_string()).chain(cells.iter().map(|(k, _)| k.clone()));
+                let names =
+                    std::iter::once("log_time_ns".to_string()).chain(cells.iter().map(|(k, _)| k.clone()));
                 let names: Vec<String> = names.collect();
                 out.write_record(&names)?;
                 header = Some(names);
@@ -43,7 +45,9 @@ fn flatten(prefix: &str, value: &Value, cells: &mut Vec<(String, String)>) {
     let name = |key: &str| if prefix.is_empty() { key.to_string() } else { format!("{prefix}.{key}") };
     match value {
         Value::Object(map) => map.iter().for_each(|(k, v)| flatten(&name(k), v, cells)),
-        Value::Array(items) => items.iter().enumerate().for_each(|(i, v)| flatten(&name(&i.to_string()), v, cells)),
+        Value::Array(items) => {
+            items.iter().enumerate().for_each(|(i, v)| flatten(&name(&i.to_string()), v, cells))
+        }
         Value::Null => cells.push((prefix.to_string(), String::new())),
         Value::String(s) => cells.push((prefix.to_string(), s.clone())),
         other => cells.push((prefix.to_string(), other.to_string())),
@@ -59,7 +63,8 @@ mod tests {
         let v = serde_json::json!({"pose": {"x": 1.5, "y": null}, "counts": [3, 4], "seq": 7});
         let mut cells = Vec::new();
         flatten("", &v, &mut cells);
-        let expected = [("pose.x", "1.5"), ("pose.y", ""), ("counts.0", "3"), ("counts.1", "4"), ("seq", "7")];
+        let expected =
+            [("pose.x", "1.5"), ("pose.y", ""), ("counts.0", "3"), ("counts.1", "4"), ("seq", "7")];
         let got: Vec<(&str, &str)> = cells.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
         assert_eq!(got, expected);
     }

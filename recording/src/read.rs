@@ -35,19 +35,36 @@ pub struct Recording {
 impl Recording {
     pub fn open(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        let mut recording =
-            Recording { path: path.to_path_buf(), channels: BTreeMap::new(), metadata: BTreeMap::new(), truncated: None };
+        let mut recording = Recording {
+            path: path.to_path_buf(),
+            channels: BTreeMap::new(),
+            metadata: BTreeMap::new(),
+            truncated: None,
+        };
         // A file cut short has no end magic; a chunk that does not match its CRC ends the read.
         let lenient = Options::IgnoreEndMagic | Options::ValidateChunkCrcs;
-        for message in MessageStream::new_with_options(&bytes, lenient).with_context(|| format!("{}", path.display()))? {
+        for message in
+            MessageStream::new_with_options(&bytes, lenient).with_context(|| format!("{}", path.display()))?
+        {
             match message {
                 Ok(m) => {
-                    let channel = recording.channels.entry(m.channel.topic.clone()).or_insert_with(|| Channel {
-                        schema_name: m.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
-                        schema_encoding: m.channel.schema.as_ref().map(|s| s.encoding.clone()).unwrap_or_default(),
-                        message_encoding: m.channel.message_encoding.clone(),
-                        messages: Vec::new(),
-                    });
+                    let channel =
+                        recording.channels.entry(m.channel.topic.clone()).or_insert_with(|| Channel {
+                            schema_name: m
+                                .channel
+                                .schema
+                                .as_ref()
+                                .map(|s| s.name.clone())
+                                .unwrap_or_default(),
+                            schema_encoding: m
+                                .channel
+                                .schema
+                                .as_ref()
+                                .map(|s| s.encoding.clone())
+                                .unwrap_or_default(),
+                            message_encoding: m.channel.message_encoding.clone(),
+                            messages: Vec::new(),
+                        });
                     channel.messages.push((m.log_time, m.data.into_owned()));
                 }
                 Err(e) => {
@@ -56,7 +73,9 @@ impl Recording {
                 }
             }
         }
-        for record in LinearReader::new_with_options(&bytes, lenient).with_context(|| format!("{}", path.display()))? {
+        for record in
+            LinearReader::new_with_options(&bytes, lenient).with_context(|| format!("{}", path.display()))?
+        {
             match record {
                 Ok(Record::Metadata(m)) => {
                     recording.metadata.insert(m.name, m.metadata);

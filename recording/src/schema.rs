@@ -49,7 +49,8 @@ mod tests {
         assert_eq!(props["h"]["type"], serde_json::json!(["number", "null"]));
         assert_eq!(props["seq"]["type"], "integer");
         assert!(props.get("_pad").is_none(), "padding is not part of the message");
-        let required: Vec<&str> = s["required"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+        let required: Vec<&str> =
+            s["required"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
         assert!(required.contains(&"tau_l") && required.contains(&"valid_until_ns"));
     }
 

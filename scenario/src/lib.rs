@@ -141,7 +141,10 @@ impl Scenario {
         if self.recorder.scene_rate_hz > self.plant.rate_hz {
             return fail(
                 "recorder.scene_rate_hz",
-                format!("must be at most plant.rate_hz ({}), got {}", self.plant.rate_hz, self.recorder.scene_rate_hz),
+                format!(
+                    "must be at most plant.rate_hz ({}), got {}",
+                    self.plant.rate_hz, self.recorder.scene_rate_hz
+                ),
             );
         }
         for (what, key, x, y) in [

@@ -54,7 +54,8 @@ impl Supervised {
     pub fn pid_of(&self, name: &str) -> i32 {
         let prefix = format!("] {name} ready (pid ");
         let text = self.output();
-        let line = text.lines().find_map(|l| l.split(&prefix).nth(1)).unwrap_or_else(|| panic!("no pid of {name}"));
+        let line =
+            text.lines().find_map(|l| l.split(&prefix).nth(1)).unwrap_or_else(|| panic!("no pid of {name}"));
         line.trim_end_matches(')').parse().unwrap()
     }
 

@@ -166,7 +166,11 @@ impl Harness {
     pub fn wait_for_log(&self, name: &str, text: &str) {
         let start = Instant::now();
         while !self.log(name).contains(text) {
-            assert!(start.elapsed() < Duration::from_secs(20), "{name} never logged {text:?}: {}", self.log(name));
+            assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "{name} never logged {text:?}: {}",
+                self.log(name)
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
     }

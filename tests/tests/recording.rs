@@ -42,7 +42,9 @@ fn check_mcap(python: &str, run: &Path) -> Value {
 }
 
 fn count(r: &Value, topic: &str, field: &str) -> u64 {
-    r["channels"][topic][field].as_u64().unwrap_or_else(|| panic!("{topic} {field}: {}", r["channels"][topic]))
+    r["channels"][topic][field]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{topic} {field}: {}", r["channels"][topic]))
 }
 
 /// Every channel has a schema, and every message read validates against it.
@@ -76,12 +78,17 @@ fn a_supervised_run_is_recorded_whole() {
     assert!(r["error"].is_null(), "a finished file reads to its end: {}", r["error"]);
     assert_all_valid(&r);
     let recorder = report(&run, "recorder.json");
-    let (daemon, mocap, plant) = (report(&run, "daemon.json"), report(&run, "mocap.json"), report(&run, "plant.json"));
+    let (daemon, mocap, plant) =
+        (report(&run, "daemon.json"), report(&run, "mocap.json"), report(&run, "plant.json"));
     for (topic, c) in recorder["channels"].as_object().unwrap() {
         // The recorder counted what it wrote, lost and refused; at the default rate it loses
         // nothing, and only this run's processes publish.
         let zero = Value::from(0);
-        assert_eq!((&c["seq_gaps"], &c["buffer_full"], &c["unpaired"]), (&zero, &zero, &zero), "{topic}: {c}");
+        assert_eq!(
+            (&c["seq_gaps"], &c["buffer_full"], &c["unpaired"]),
+            (&zero, &zero, &zero),
+            "{topic}: {c}"
+        );
         let read = r["channels"][topic]["count"].as_u64().unwrap_or(0);
         assert_eq!(c["recorded"].as_u64().unwrap(), read, "{topic}: the recorder's count against the file's");
     }
@@ -98,7 +105,9 @@ fn a_supervised_run_is_recorded_whole() {
     assert_eq!(count(&r, status, "count"), daemon["status_published"].as_u64().unwrap());
     assert_eq!(r["channels"][status]["seq_ones_to_n"], true);
     // The plant: a true state per tick, a feedback per tick, numbered from 1 without a gap.
-    for (topic, published) in [("/robot/plant/truth", "ticks"), ("/robot/plant/feedback", "feedback_published")] {
+    for (topic, published) in
+        [("/robot/plant/truth", "ticks"), ("/robot/plant/feedback", "feedback_published")]
+    {
         assert_eq!(count(&r, topic, "count"), plant[published].as_u64().unwrap(), "{topic}");
         assert_eq!(r["channels"][topic]["seq_ones_to_n"], true, "{topic}");
     }
@@ -174,7 +183,10 @@ fn a_killed_recorder_leaves_a_readable_file_and_an_unharmed_loop() {
     assert!(last_ns <= killed_ns, "nothing is written after the kill");
     // The open chunk is lost: at most a flush interval, plus a machine stall's worth of slack.
     let lost_ms = (killed_ns - last_ns) as f64 * 1e-6;
-    println!("RECORDER-KILL: the file ends {lost_ms:.1} ms before the kill (flush every {} ms)", flush_ns / 1_000_000);
+    println!(
+        "RECORDER-KILL: the file ends {lost_ms:.1} ms before the kill (flush every {} ms)",
+        flush_ns / 1_000_000
+    );
     assert!(lost_ms < (flush_ns as f64 * 1e-6) + 300.0, "the file ends {lost_ms} ms before the kill");
     // The figures came from what the file holds.
     assert!(sup.run.join("path.png").exists(), "{}", sup.output());
@@ -196,7 +208,8 @@ fn the_live_view_serves_every_channel() {
     sup.wait_ready();
     let url = format!("ws://127.0.0.1:{port}");
     let seconds = 2.0;
-    let live = script(&python, "live_client.py", &[&url, &seconds.to_string(), "/robot/plant/truth", "/scene"]);
+    let live =
+        script(&python, "live_client.py", &[&url, &seconds.to_string(), "/robot/plant/truth", "/scene"]);
     println!("live: {live}");
     assert_eq!(live["subprotocol"], "foxglove.sdk.v1");
     let r = {

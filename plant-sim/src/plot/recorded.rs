@@ -21,7 +21,8 @@ use scenario::Scenario;
 use serde_json::Value;
 
 use super::{
-    Line, Panel, Scale, TAB_BLUE, TAB_GREEN, TAB_ORANGE, TAB_PURPLE, TAB_RED, figure, render_all, stack, steps,
+    Line, Panel, Scale, TAB_BLUE, TAB_GREEN, TAB_ORANGE, TAB_PURPLE, TAB_RED, figure, render_all, stack,
+    steps,
 };
 use crate::dynamics::{State, clearance};
 use crate::offline::Record;
@@ -35,7 +36,8 @@ pub fn render(recording: &Recording, out_dir: &Path) -> Result<Vec<PathBuf>> {
     if records.is_empty() {
         bail!("{}: no commands and true states to plot", recording.path.display());
     }
-    let mut files = render_all(&scenario, &[(scenario.daemon.controller.name().to_string(), records)], out_dir)?;
+    let mut files =
+        render_all(&scenario, &[(scenario.daemon.controller.name().to_string(), records)], out_dir)?;
     files.push(run.timeline_figure(&scenario, out_dir)?);
     files.push(run.latency_figure(&scenario, out_dir)?);
     Ok(files)
@@ -65,11 +67,14 @@ impl Recorded {
         };
         let truth = by_stamp(values(topic::<PlantState>())?, "time_ns");
         let commands = values(topic::<TorqueCommand>())?;
-        let t0 = [truth.first().map(|s| integer(s, "time_ns")), commands.first().map(|c| integer(c, "publish_time_ns"))]
-            .into_iter()
-            .flatten()
-            .min()
-            .unwrap_or(0);
+        let t0 = [
+            truth.first().map(|s| integer(s, "time_ns")),
+            commands.first().map(|c| integer(c, "publish_time_ns")),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+        .unwrap_or(0);
         Ok(Self {
             truth,
             commands,
@@ -160,7 +165,11 @@ impl Recorded {
         let counter = |name: &str, color| Line {
             label: name.to_string(),
             color,
-            points: self.status.iter().map(|s| (self.t(integer(s, "time_ns")), integer(s, name) as f64)).collect(),
+            points: self
+                .status
+                .iter()
+                .map(|s| (self.t(integer(s, "time_ns")), integer(s, name) as f64))
+                .collect(),
         };
         let panels = [
             levels("daemon mode", &modes, TAB_BLUE, &self.commands, "publish_time_ns", "mode"),
@@ -188,7 +197,8 @@ impl Recorded {
     /// `latency.png`: each hop's latency against the time it happened [us, log scale].
     fn latency_figure(&self, scenario: &Scenario, out_dir: &Path) -> Result<PathBuf> {
         let file = out_dir.join("latency.png");
-        let us = |from: u64, to: u64| if to >= from && from > 0 { (to - from) as f64 * 1e-3 } else { f64::NAN };
+        let us =
+            |from: u64, to: u64| if to >= from && from > 0 { (to - from) as f64 * 1e-3 } else { f64::NAN };
         let capture_to_publish = self
             .poses
             .iter()
@@ -205,8 +215,10 @@ impl Recorded {
                 (self.t(received), us(integer(c, "pose_publish_time_ns"), received))
             })
             .collect();
-        let compute =
-            self.commands.iter().map(|c| (self.t(integer(c, "publish_time_ns")), integer(c, "compute_ns") as f64 * 1e-3));
+        let compute = self
+            .commands
+            .iter()
+            .map(|c| (self.t(integer(c, "publish_time_ns")), integer(c, "compute_ns") as f64 * 1e-3));
         // The plant reports when the last command it accepted arrived: once per command.
         let published: HashMap<u64, u64> =
             self.commands.iter().map(|c| (integer(c, "seq"), integer(c, "publish_time_ns"))).collect();
@@ -283,7 +295,8 @@ mod tests {
         let mut compared = 0;
         for r in records.iter().take_while(|r| r.region != ActiveRegion::Hold.name()) {
             let (rho, alpha, psi) = polar.update(&s.goal, r.x, r.y, r.theta);
-            for (name, ours, theirs) in [("rho", rho, r.rho), ("alpha", alpha, r.alpha), ("psi", psi, r.psi)] {
+            for (name, ours, theirs) in [("rho", rho, r.rho), ("alpha", alpha, r.alpha), ("psi", psi, r.psi)]
+            {
                 assert!((ours - theirs).abs() < 1e-12, "t {}: {name} {ours} against {theirs}", r.t);
             }
             compared += 1;

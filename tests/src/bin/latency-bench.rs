@@ -417,7 +417,9 @@ fn print_table(
     println!("|---|---|---|---|---|---|");
     let stats = |v: &serde_json::Value| -> Stats { serde_json::from_value(v.clone()).unwrap_or_default() };
     let mut rows = vec![("end to end".to_string(), "e2e_us".to_string(), None)];
-    rows.extend(hops.as_array().iter().map(|(name, _)| (format!("hop: {name}"), "hops_us".to_string(), Some(*name))));
+    rows.extend(
+        hops.as_array().iter().map(|(name, _)| (format!("hop: {name}"), "hops_us".to_string(), Some(*name))),
+    );
     for (label, key, hop) in rows {
         let pick = |side: &str| {
             let v = &r[side][&key];
@@ -429,7 +431,10 @@ fn print_table(
             a.count, b.count, a.p50, b.p50, a.p99, b.p99, a.p999, b.p999, a.max, b.max
         );
     }
-    println!("recorder: cpu {} %, {} bytes, longest pass {} us", r["recorder_cpu_percent"], r["bytes"], r["drain_max_us"]);
+    println!(
+        "recorder: cpu {} %, {} bytes, longest pass {} us",
+        r["recorder_cpu_percent"], r["bytes"], r["drain_max_us"]
+    );
     println!("recorder channels: {}", r["channels"]);
     println!("cpu % of one core: {}", report["cpu_percent"]);
     println!("frames sent {}, lost {}", report["frames_sent"], report["frames_lost"]);

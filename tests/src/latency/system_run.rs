@@ -47,7 +47,11 @@ pub fn run(
     let recorded = match recorder.as_mut() {
         Some(r) => {
             r.signal(libc::SIGTERM);
-            anyhow::ensure!(r.wait(Duration::from_secs(10)).success(), "the recorder failed: {}", h.log("recorder"));
+            anyhow::ensure!(
+                r.wait(Duration::from_secs(10)).success(),
+                "the recorder failed: {}",
+                h.log("recorder")
+            );
             Some(report(&h.dir, "recorder.json"))
         }
         None => None,
