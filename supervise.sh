@@ -210,11 +210,12 @@ finish() {
   for n in "${names[@]}"; do exits+=("$n=${status[$n]:-255}:${restarts[$n]}"); done
   "$tool" summary --run-dir "$run_dir" --scenario "$scenario" --exit "${exits[@]}" || rc=1
   # The figures of the run, from its recording (a plotting failure is reported, not the run's).
-  # The plotter reads the whole file into memory: a long run's is left to plot by hand, and the
+  # The plotter holds the whole recording in memory, decompressed and parsed (several times the
+  # file's size): a long run's (over 128 MB, about 10 minutes) is left to plot by hand, and the
   # step is bounded in time (Ctrl-C is ignored from here on).
-  local mcap="$run_dir/run.mcap" plot_limit=$((256 * 1024 * 1024))
+  local mcap="$run_dir/run.mcap" plot_limit=$((128 * 1024 * 1024))
   if [ -s "$mcap" ] && [ "$(stat -c %s "$mcap")" -gt "$plot_limit" ]; then
-    log "$mcap is over 256 MB: plot it by hand (plant-sim plot --from-mcap)"
+    log "$mcap is over 128 MB: plot it by hand (plant-sim plot --from-mcap)"
   elif [ -s "$mcap" ]; then
     timeout 120 "$bin/plant-sim" plot --from-mcap "$mcap" --out-dir "$run_dir" >>"$run_dir/supervisor.log" 2>&1 \
       && log "plots rendered into $run_dir" || log "plotting $mcap failed (see $run_dir/supervisor.log)"
@@ -234,8 +235,9 @@ log "stall-probe running (pid $probe_pid)"
 for n in "${names[@]}"; do
   if ! start "$n"; then
     [ "$(policy "$n")" = optional ] && [ "$stopping" = 0 ] || exit 1
+    # A recorder given up on exits 0 on its SIGTERM: its failed start must still show.
     stop "$n"
-    status[$n]=${status[$n]:-1}
+    [ "${status[$n]:-0}" = 0 ] && status[$n]=1
     log "$n is optional: the run goes on without it"
   fi
 done

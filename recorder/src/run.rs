@@ -21,8 +21,8 @@ use crate::tap::{Tap, TapCounts};
 
 /// The file in the run directory.
 pub const FILE: &str = "run.mcap";
-/// The loop's period [ns]: at 1 kHz on the fastest topic the deep subscriptions hold 500 such
-/// periods, so the recorder may be descheduled for most of a second before it loses anything.
+/// The loop's period [ns]: at 1 kHz on the fastest topic the deep subscriptions hold 128 such
+/// periods, so the recorder may be descheduled for a quarter second before it loses anything.
 const PERIOD_NS: u64 = 2_000_000;
 /// Chunks close at this size (lz4: measured here under 0.5 us per write at p99, no stall at a
 /// chunk's close, unlike zstd's 9 ms) or at the flush interval, whichever comes first.

@@ -233,3 +233,32 @@ fn the_live_view_serves_every_channel() {
     drop(sup);
     assert_eq!(h.leftovers(), Vec::<String>::new());
 }
+
+/// A recorder that cannot start (its live view's port is taken) is optional: the supervisor
+/// says so, the run goes on and parks, and the run's status shows the failure.
+#[test]
+fn a_recorder_that_cannot_start_does_not_stop_the_run() {
+    let _serial = serial();
+    let h = Harness::new("record-nostart");
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let scenario = h.scenario_with(&format!("[recorder]\nlive = true\nlive_port = {port}\n"));
+    let mut sup = Supervised::start(&h, &scenario, 8, &[]);
+    let status = sup.wait(Duration::from_secs(90));
+    assert!(!status.success(), "a process that failed makes the run's status non-zero");
+    assert!(sup.output().contains("recorder is optional: the run goes on without it"), "{}", sup.output());
+    let log = std::fs::read_to_string(sup.run.join("recorder.log")).unwrap();
+    assert!(
+        log.contains("recorder.live_port") && log.contains("scenario.toml"),
+        "the error names the key and the file: {log}"
+    );
+    let summary = report(&sup.run, "summary.json");
+    assert_ne!(summary["exit_status"]["recorder"]["status"], 0, "{summary}");
+    for name in ["plant-sim", "daemon", "mocap-bridge"] {
+        assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
+    }
+    assert_eq!(summary["parked"], true, "{summary}");
+    drop(sup);
+    drop(taken);
+    assert_eq!(h.leftovers(), Vec::<String>::new());
+}
