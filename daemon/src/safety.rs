@@ -420,14 +420,19 @@ impl SafetyLoop {
         self.stop_command(StopReason::Shutdown, None)
     }
 
-    /// The STOP that replaces `cmd`, for the same pose.
+    /// The STOP that replaces `cmd`, for the same pose and with its number: `cmd` is never
+    /// published, so the numbers stay +1 per published command (a recorder counts a gap as a
+    /// lost command).
     fn stop_command_for(&mut self, cmd: &TorqueCommand) -> TorqueCommand {
+        let stop = self.stop_command(self.reason, None);
+        self.seq = cmd.seq;
         TorqueCommand {
+            seq: cmd.seq,
             pose_frame: cmd.pose_frame,
             pose_capture_time_ns: cmd.pose_capture_time_ns,
             pose_publish_time_ns: cmd.pose_publish_time_ns,
             pose_receive_time_ns: cmd.pose_receive_time_ns,
-            ..self.stop_command(self.reason, None)
+            ..stop
         }
     }
 
@@ -682,6 +687,7 @@ mod tests {
         let sealed = r.core.seal(cmd, r.now + budget + 1, &mut sink);
         assert_eq!(sealed.mode, CommandMode::Stop as u8);
         assert_eq!(sealed.stop_reason, StopReason::ComputeOverrun as u8);
+        assert_eq!(sealed.seq, cmd.seq, "the STOP takes the number of the command it replaces");
         assert_eq!(r.core.counters().overruns, 1);
         // A fault like any other: the mode is STOP, it counts as a stop, and leaving it needs
         // the run of valid poses.

@@ -164,7 +164,8 @@ pub struct TorqueCommand {
     pub stop_reason: u8,
     #[serde(skip)]
     pub _pad: u8,
-    /// +1 per command of this daemon run.
+    /// +1 per command this daemon run published (a STOP replacing an overrun command takes its
+    /// number), from 1; 0 for the STOP sent on the way out whatever the path.
     pub seq: u64,
     /// The pose frame the command was computed from (0: none).
     pub pose_frame: u64,
