@@ -87,8 +87,13 @@ fn a_recording_plays_back_as_the_poses_it_was_made_from_at_its_timing() {
     stop.store(true, Ordering::Relaxed);
     let summary = player.join().unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
-    ipc_types::services::remove_namespace_if_empty(&ipc_types::services::config_for(&namespace).unwrap())
-        .unwrap();
+    // Nothing of the namespace may stay in /dev/shm: the test's own node goes first.
+    drop((poses, ipc));
+    let config = ipc_types::services::config_for(&namespace).unwrap();
+    assert!(
+        ipc_types::services::remove_namespace_if_empty(&config).unwrap(),
+        "a node of {namespace} is left"
+    );
 
     assert!(summary.plays >= 3 && summary.frames_untracked == 0, "{summary:?}");
     let ends: Vec<usize> = got

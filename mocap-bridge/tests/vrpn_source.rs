@@ -154,8 +154,13 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     assert!(got.len() as u64 <= summary.frames_published + 1 && got.len() >= 500);
     assert!(others >= 500, "{others} obstacle poses");
     assert_eq!((summary.client.malformed, summary.frames_untracked), (0, 0), "{summary:?}");
-    ipc_types::services::remove_namespace_if_empty(&ipc_types::services::config_for(&namespace).unwrap())
-        .unwrap();
+    // Nothing of the namespace may stay in /dev/shm: the test's own node goes first.
+    drop((poses, bodies, ipc));
+    let config = ipc_types::services::config_for(&namespace).unwrap();
+    assert!(
+        ipc_types::services::remove_namespace_if_empty(&config).unwrap(),
+        "a node of {namespace} is left"
+    );
 }
 
 fn robot(n: usize) -> BodyReport {
@@ -215,8 +220,13 @@ fn a_backlog_publishes_only_its_newest_and_a_frozen_server_is_not_tracked() {
     }
     stop.store(true, Ordering::Relaxed);
     let summary = bridge.join().unwrap();
-    ipc_types::services::remove_namespace_if_empty(&ipc_types::services::config_for(&namespace).unwrap())
-        .unwrap();
+    // Nothing of the namespace may stay in /dev/shm: the test's own node goes first.
+    drop((poses, ipc));
+    let config = ipc_types::services::config_for(&namespace).unwrap();
+    assert!(
+        ipc_types::services::remove_namespace_if_empty(&config).unwrap(),
+        "a node of {namespace} is left"
+    );
 
     let valid: Vec<&MocapPose> = got.iter().filter(|p| p.quality == quality::VALID).collect();
     assert!(!valid.is_empty(), "no pose: {summary:?}");
