@@ -471,12 +471,10 @@ fn plant_refuses_lying_commands() {
         }
     };
     let mut seq = 0;
-    let mut last_valid_ns = 0;
-    for _ in 0..300 {
+    let valid_commands = 300;
+    for _ in 0..valid_commands {
         seq += 1;
-        let c = cmd(CommandMode::Track as u8, 0.05, seq);
-        tx.send(&c).unwrap();
-        last_valid_ns = c.publish_time_ns;
+        tx.send(&cmd(CommandMode::Track as u8, 0.05, seq)).unwrap();
         std::thread::sleep(Duration::from_micros(3030));
     }
     for i in 0..300 {
@@ -499,9 +497,13 @@ fn plant_refuses_lying_commands() {
         b.watchdog_stop_ns(),
         &rec.stalls,
     );
+    // The last command the plant accepted is a valid one (numbered 1..=300): no lying command
+    // fed its watchdog. By number, not by time: in a machine stall the plant's 8-deep buffer
+    // overflows and the last valid ones may be lost, so the one it kept can be older.
     assert!(
-        tripped.last_command_receive_ns >= last_valid_ns,
-        "the watchdog measured from an invalid command"
+        tripped.last_command_seq >= 1 && tripped.last_command_seq <= valid_commands,
+        "the watchdog measured from an invalid command (seq {})",
+        tripped.last_command_seq
     );
     let speed = speed_at(&rec, tripped.time_ns);
     assert!(speed > 0.05, "{name}: the robot was not moving ({speed})");
