@@ -41,7 +41,7 @@ fn main() -> anyhow::Result<()> {
         MocapSource::Replay => replay::load(&m.replay.file)?,
         _ => Vec::new(),
     };
-    let ipc = Ipc::new("mocap-bridge")?;
+    let ipc = Ipc::new(mocap_bridge::NODE)?;
     let poses = ipc.sender()?;
     // Opening a subscription takes milliseconds: done before the stream's start is set.
     let mut sim = match m.source {

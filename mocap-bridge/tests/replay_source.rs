@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use ipc_types::messages::{MocapPose, quality};
 use ipc_types::services::Ipc;
+use mocap_bridge::NODE as BRIDGE;
 use mocap_bridge::frame::to_mocap;
 use mocap_bridge::outlet::Outlet;
 use mocap_bridge::replay;
@@ -63,12 +64,14 @@ fn a_recording_plays_back_as_the_poses_it_was_made_from_at_its_timing() {
 
     let namespace = format!("t{}-replay", std::process::id());
     let ipc = Ipc::in_namespace("test", &namespace).unwrap();
-    let poses = ipc.receiver::<MocapPose>().unwrap();
+    // The recorder's deep buffer: a machine pause of this thread loses nothing (it would take
+    // falling 256 poses, 0.39 s of this playback, behind).
+    let poses = ipc.recording_receiver_from::<MocapPose>(BRIDGE).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let player = {
         let (stop, namespace) = (stop.clone(), namespace.clone());
         std::thread::spawn(move || {
-            let ipc = Ipc::in_namespace("mocap-bridge", &namespace).unwrap();
+            let ipc = Ipc::in_namespace(BRIDGE, &namespace).unwrap();
             let mut outlet = Outlet::new(ipc.sender().unwrap(), 1, &[], 0);
             replay::run(&loaded, &config, &mut outlet, &stop).unwrap()
         })
@@ -105,9 +108,8 @@ fn a_recording_plays_back_as_the_poses_it_was_made_from_at_its_timing() {
     let first: Vec<&MocapPose> = got[..ends[0]].iter().collect();
     let second: Vec<&MocapPose> = got[ends[0] + 1..ends[1]].iter().collect();
     for play in [&first, &second] {
-        // This test's subscriber may lose a sample in a machine pause; the ones it has must be
-        // exact. Each is the recorded frame number and the pose the file was made from.
-        assert!(play.len() >= records * 9 / 10, "{} of {records}", play.len());
+        // Every record, each the recorded frame number and the pose the file was made from.
+        assert_eq!(play.len(), records);
         for p in play.iter() {
             let i = (0..records).find(|i| (1000 + i + i / 10) as u64 == p.frame).expect("a recorded frame");
             let t = truth(i);

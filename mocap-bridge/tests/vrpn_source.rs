@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use ipc_types::messages::{MocapPose, TrackedBodyPose, quality};
 use ipc_types::services::Ipc;
+use mocap_bridge::NODE as BRIDGE;
 use mocap_bridge::live::{Live, VrpnSummary};
 use mocap_bridge::outlet::Outlet;
 use scenario::{Mocap, MocapSource, TrackedBody, Vrpn};
@@ -19,7 +20,7 @@ use vrpn::tracker::PosQuat;
 fn spawn_bridge(config: &Mocap, namespace: &str, stop: &Arc<AtomicBool>) -> JoinHandle<VrpnSummary> {
     let (stop, config, namespace) = (stop.clone(), config.clone(), namespace.to_owned());
     std::thread::spawn(move || {
-        let ipc = Ipc::in_namespace("mocap-bridge", &namespace).unwrap();
+        let ipc = Ipc::in_namespace(BRIDGE, &namespace).unwrap();
         let outlet = Outlet::new(ipc.sender().unwrap(), 1, &[], 0);
         Live::new(&config, outlet, ipc.sender().unwrap()).run(&stop).unwrap().0
     })
@@ -54,10 +55,11 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
         },
         ..Default::default()
     };
-    // Subscribed before anything is published (the topics keep no history).
+    // Subscribed before anything is published (the topics keep no history), with the recorder's
+    // deep buffer: a machine pause of this thread loses nothing, so every count below is exact.
     let ipc = Ipc::in_namespace("test", &namespace).unwrap();
-    let poses = ipc.receiver::<MocapPose>().unwrap();
-    let bodies = ipc.receiver::<TrackedBodyPose>().unwrap();
+    let poses = ipc.recording_receiver_from::<MocapPose>(BRIDGE).unwrap();
+    let bodies = ipc.recording_receiver_from::<TrackedBodyPose>(BRIDGE).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicUsize::new(0));
     // The script, in sends made while a client is connected: garbage at 100, a disconnect at
@@ -127,8 +129,8 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     assert_eq!(ends.len(), 1);
     assert_eq!(ends[0].stream_id, *streams.last().unwrap());
     // Every pose is a report that was sent (report n at x = n mm), once, in order; within a
-    // stream, frames count reports: frame - n is the stream's constant (this test's subscriber
-    // may lose a sample when the machine pauses, the bridge may not invent or repeat one).
+    // stream, frames count reports: frame - n is the stream's constant (the bridge may not
+    // invent or repeat one).
     let valid: Vec<&MocapPose> = got.iter().filter(|p| p.quality == quality::VALID).collect();
     let xs: Vec<f64> = valid.iter().map(|p| p.x).collect();
     assert!(xs.windows(2).all(|w| w[1] > w[0]), "a report twice or out of order");
@@ -150,8 +152,8 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     // Reports lost are those sent while no connection was up: at most a reconnect's worth each
     // time; the rest arrived.
     assert!(valid.len() >= 500, "{} of 600 reports", valid.len());
-    // All published (and the end frame), less what this test's subscriber lost in a pause.
-    assert!(got.len() as u64 <= summary.frames_published + 1 && got.len() >= 500);
+    // All published, and the end frame.
+    assert_eq!(got.len() as u64, summary.frames_published + 1, "{summary:?}");
     assert!(others >= 500, "{others} obstacle poses");
     assert_eq!((summary.client.malformed, summary.frames_untracked), (0, 0), "{summary:?}");
     // Nothing of the namespace may stay in /dev/shm: the test's own node goes first.
@@ -180,7 +182,7 @@ fn a_backlog_publishes_only_its_newest_and_a_frozen_server_is_not_tracked() {
         ..Default::default()
     };
     let ipc = Ipc::in_namespace("test", &namespace).unwrap();
-    let poses = ipc.receiver::<MocapPose>().unwrap();
+    let poses = ipc.recording_receiver_from::<MocapPose>(BRIDGE).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let bridge = spawn_bridge(&config, &namespace, &stop);
     let give_up = Instant::now() + Duration::from_secs(20);
@@ -193,11 +195,14 @@ fn a_backlog_publishes_only_its_newest_and_a_frozen_server_is_not_tracked() {
     server.service(); // the client's cookie
     // Reports 0..9, 3 ms apart, in one write; then 9 identical copies of report 20 and 6 more.
     server.decoys = false;
-    // This thread also drains the poses as they come (the topic keeps 8).
+    // Each write goes out once the bridge has published the one before, so one read meets one
+    // write however late the bridge's thread runs (a machine pause would otherwise merge two
+    // writes into a backlog of its own).
     let mut got = Vec::new();
-    let drain = |got: &mut Vec<MocapPose>| {
-        let until = Instant::now() + Duration::from_millis(3);
-        while Instant::now() < until {
+    let published = |got: &mut Vec<MocapPose>, n: usize| {
+        let until = Instant::now() + Duration::from_secs(10);
+        while got.len() < n {
+            assert!(Instant::now() < until, "the bridge published {} of {n} frames", got.len());
             while let Some(p) = poses.receive().unwrap() {
                 got.push(p);
             }
@@ -206,20 +211,17 @@ fn a_backlog_publishes_only_its_newest_and_a_frozen_server_is_not_tracked() {
     };
     server.send_spaced(1_000_000, 3030, &(0..10).map(robot).collect::<Vec<_>>());
     let mut t = 1_000_000 + 10 * 3030;
-    for _ in 0..25 {
-        drain(&mut got);
+    for n in 1..=25 {
+        published(&mut got, n);
         server.send(t, &[robot(20)]);
         t += 3030;
     }
-    let until = Instant::now() + Duration::from_millis(200);
-    while Instant::now() < until {
-        while let Some(p) = poses.receive().unwrap() {
-            got.push(p);
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    published(&mut got, 26);
     stop.store(true, Ordering::Relaxed);
     let summary = bridge.join().unwrap();
+    while let Some(p) = poses.receive().unwrap() {
+        got.push(p);
+    }
     // Nothing of the namespace may stay in /dev/shm: the test's own node goes first.
     drop((poses, ipc));
     let config = ipc_types::services::config_for(&namespace).unwrap();
@@ -234,9 +236,10 @@ fn a_backlog_publishes_only_its_newest_and_a_frozen_server_is_not_tracked() {
     assert!(summary.reports_superseded >= 9, "{summary:?}");
     // Report 20 once, then as itself while it could still be a robot standing still, then not
     // tracked: 10 identical in a row make it a lost body.
-    // (This test's subscriber may lose a sample in a machine pause; the bridge's counts are
-    // exact.)
     assert_eq!((summary.frames_published, summary.frames_frozen), (26, 15), "{summary:?}");
+    assert_eq!(got.len() as u64, summary.frames_published + 1, "all published, and the end frame");
+    let (end, got) = got.split_last().unwrap();
+    assert_eq!(end.quality, quality::END_OF_STREAM, "the bridge's stop ends the stream: {end:?}");
     let repeats: Vec<u32> = got.iter().filter(|p| p.frame > 1).map(|p| p.quality).collect();
     let lost_at = repeats.iter().position(|q| *q == 0).expect("never untracked");
     assert!(lost_at <= 10 && repeats[lost_at..].iter().all(|q| *q == 0), "{repeats:?}");
