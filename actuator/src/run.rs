@@ -15,6 +15,7 @@ use controller::transform::{Torques, WheelSpeeds, accelerations_from_torques, bo
 use ipc_types::clock::monotonic_ns;
 use ipc_types::latency::{Latency, LatencySummary};
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, TorqueCommand};
+use ipc_types::nodes;
 use ipc_types::services::Ipc;
 use scenario::Scenario;
 use serde::Serialize;
@@ -105,7 +106,7 @@ impl Armed<'_> {
         let ipc = Ipc::new(scenario::Interface::Odrive.feedback_node())?;
         let feedback = ipc.sender::<ActuatorFeedback>()?;
         // Paired: only this run's daemon is obeyed (ipc_types::services).
-        let commands = ipc.receiver_from::<TorqueCommand>("daemon")?;
+        let commands = ipc.receiver_from::<TorqueCommand>(nodes::DAEMON)?;
         let p = &scenario.plant;
         let o = &scenario.hardware.odrive;
         let robot = scenario.robot;

@@ -15,6 +15,7 @@ use anyhow::Context;
 use crossbeam_channel::TrySendError;
 use ipc_types::clock::{monotonic_ns, spin_then_block};
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, MocapPose, StopReason, TorqueCommand};
+use ipc_types::nodes;
 use ipc_types::services::{Ipc, Receiver, Sender};
 use scenario::{Scenario, WaitStrategy};
 
@@ -63,12 +64,12 @@ pub fn run_observed(
     shutdown: &AtomicBool,
     after_cycle: &mut dyn FnMut(u64),
 ) -> anyhow::Result<RunSummary> {
-    let ipc = Ipc::new("daemon")?;
+    let ipc = Ipc::new(nodes::DAEMON)?;
     let commands = ipc.sender::<TorqueCommand>().context("is another daemon running?")?;
     // From here on, every way out of this function brakes the robot first.
     let _stop_on_exit = StopOnExit(&commands);
     // Paired: only this run's bridge and plant are listened to (ipc_types::services).
-    let poses = ipc.receiver_from::<MocapPose>("mocap-bridge")?;
+    let poses = ipc.receiver_from::<MocapPose>(nodes::MOCAP_BRIDGE)?;
     let feedback = ipc.receiver_from::<ActuatorFeedback>(scenario.hardware.interface.feedback_node())?;
 
     let d = &scenario.daemon;

@@ -11,6 +11,7 @@ use std::time::Duration;
 use crossbeam_channel::{Receiver, RecvTimeoutError};
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{CommandMode, DaemonStatus, Message, StopReason, TorqueCommand};
+use ipc_types::nodes;
 use ipc_types::services::Ipc;
 
 use crate::safety::{Snapshot, Telemetry};
@@ -111,7 +112,7 @@ pub fn spawn(
 fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duration) -> anyhow::Result<u64> {
     ipc_types::process::normal_scheduling();
     // Ports cannot move between threads: this thread has its own node for the status.
-    let ipc = Ipc::new("daemon-telemetry")?;
+    let ipc = Ipc::new(nodes::DAEMON_TELEMETRY)?;
     let status = ipc.sender::<DaemonStatus>()?;
     let mut csv = csv_file(&run_dir, "commands.csv", CSV_HEADER)?;
     let mut misses = csv_file(&run_dir, MISSES_FILE, MISSES_HEADER)?;

@@ -3,6 +3,7 @@
 //! - [`messages`]: the fixed-layout `#[repr(C)]` messages, each with a layout version;
 //! - [`clock`]: `CLOCK_MONOTONIC` nanoseconds, the one clock all timestamps use on a host;
 //! - [`latency`]: latency distributions recorded without allocating;
+//! - [`nodes`]: each process's node name, the writer identity receivers pair to;
 //! - [`services`]: the service names and QoS, built by one function every process uses, and the
 //!   typed sender/receiver pairs (data plus wake-up event) over iceoryx2;
 //! - [`process`]: what every process of the system sets up the same way (logging that never
@@ -11,5 +12,6 @@
 pub mod clock;
 pub mod latency;
 pub mod messages;
+pub mod nodes;
 pub mod process;
 pub mod services;

@@ -224,6 +224,12 @@ impl Ipc {
         self.receiver_with::<T>(None, T::QOS.buffer)
     }
 
+    /// [`Ipc::receiver`] with the deep [`RECORDING_BUFFER`]: a test's recorder, which sees every
+    /// publisher (rogue ones included) and must not lose what it asserts on.
+    pub fn recording_receiver<T: Message>(&self) -> Result<Receiver<T>, IpcError> {
+        self.receiver_with::<T>(None, RECORDING_BUFFER)
+    }
+
     /// [`Ipc::receiver_from`] with the deep [`RECORDING_BUFFER`] (the recorder): it may fall a
     /// quarter second behind before it loses the oldest samples.
     pub fn recording_receiver_from<T: Message>(&self, writer: &str) -> Result<Receiver<T>, IpcError> {

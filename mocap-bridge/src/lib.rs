@@ -8,9 +8,6 @@
 //! - [`frame`]: mocap frame to scenario frame, and back.
 //! - [`faults`]: the scenario's fault schedule, applied in the outlet.
 
-/// The bridge's iceoryx2 node: its publishers are `<NODE>-<token>`, the writer its readers pair to.
-pub const NODE: &str = "mocap-bridge";
-
 pub mod bridge;
 pub mod clock_map;
 pub mod faults;

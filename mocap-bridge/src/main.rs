@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use clap::Parser;
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::PlantState;
+use ipc_types::nodes;
 use ipc_types::services::Ipc;
 use mocap_bridge::bridge::{self, BridgeSummary, Pacing};
 use mocap_bridge::live::Live;
@@ -41,11 +42,11 @@ fn main() -> anyhow::Result<()> {
         MocapSource::Replay => replay::load(&m.replay.file)?,
         _ => Vec::new(),
     };
-    let ipc = Ipc::new(mocap_bridge::NODE)?;
+    let ipc = Ipc::new(nodes::MOCAP_BRIDGE)?;
     let poses = ipc.sender()?;
     // Opening a subscription takes milliseconds: done before the stream's start is set.
     let mut sim = match m.source {
-        MocapSource::Sim => Some(SimSource::new(ipc.receiver_from::<PlantState>("plant-sim")?, m)),
+        MocapSource::Sim => Some(SimSource::new(ipc.receiver_from::<PlantState>(nodes::PLANT_SIM)?, m)),
         _ => None,
     };
     tracing::info!(rate_hz = scenario.timing.control_rate_hz, source = ?m.source, "mocap bridge publishing");

@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ipc_types::messages::{MocapPose, quality};
+use ipc_types::nodes::MOCAP_BRIDGE as BRIDGE;
 use ipc_types::services::Ipc;
-use mocap_bridge::NODE as BRIDGE;
 use mocap_bridge::frame::to_mocap;
 use mocap_bridge::outlet::Outlet;
 use mocap_bridge::replay;

@@ -8,8 +8,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use ipc_types::messages::{MocapPose, TrackedBodyPose, quality};
+use ipc_types::nodes::MOCAP_BRIDGE as BRIDGE;
 use ipc_types::services::Ipc;
-use mocap_bridge::NODE as BRIDGE;
 use mocap_bridge::live::{Live, VrpnSummary};
 use mocap_bridge::outlet::Outlet;
 use scenario::{Mocap, MocapSource, TrackedBody, Vrpn};

@@ -11,6 +11,7 @@ use controller::safe::backup::brake_torques;
 use controller::transform::wheel_speeds;
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, PlantState, TorqueCommand};
+use ipc_types::nodes;
 use ipc_types::services::Ipc;
 use scenario::{FaultKind, Scenario};
 use serde::Serialize;
@@ -60,11 +61,11 @@ pub fn run(
     arrivals: Option<&PathBuf>,
     shutdown: &AtomicBool,
 ) -> anyhow::Result<PlantSummary> {
-    let ipc = Ipc::new("plant-sim")?;
+    let ipc = Ipc::new(nodes::PLANT_SIM)?;
     let truth = ipc.sender::<PlantState>()?;
     let feedback = ipc.sender::<ActuatorFeedback>()?;
     // Paired: only this run's daemon is obeyed (ipc_types::services).
-    let commands = ipc.receiver_from::<TorqueCommand>("daemon")?;
+    let commands = ipc.receiver_from::<TorqueCommand>(nodes::DAEMON)?;
     let p = &scenario.plant;
     let plant = Plant::new(scenario);
     let check =

@@ -11,6 +11,7 @@ use ipc_types::clock::{monotonic_ns, realtime_ns, sleep_until_ns};
 use ipc_types::messages::{
     ActuatorFeedback, DaemonStatus, MocapPose, PlantState, TorqueCommand, TrackedBodyPose,
 };
+use ipc_types::nodes;
 use ipc_types::services::Ipc;
 use recording::channels::{CLOCK_METADATA, SCENARIO_METADATA, topic};
 use scenario::Scenario;
@@ -58,12 +59,12 @@ impl Taps {
     /// `plant-sim`).
     fn new(ipc: &Ipc, scenario: &Scenario) -> Result<Self> {
         Ok(Self {
-            pose: Tap::new(ipc, "mocap-bridge")?,
-            bodies: Tap::new(ipc, "mocap-bridge")?,
-            command: Tap::new(ipc, "daemon")?,
+            pose: Tap::new(ipc, nodes::MOCAP_BRIDGE)?,
+            bodies: Tap::new(ipc, nodes::MOCAP_BRIDGE)?,
+            command: Tap::new(ipc, nodes::DAEMON)?,
             feedback: Tap::new(ipc, scenario.hardware.interface.feedback_node())?,
-            truth: Tap::new(ipc, "plant-sim")?,
-            status: Tap::new(ipc, "daemon-telemetry")?,
+            truth: Tap::new(ipc, nodes::PLANT_SIM)?,
+            status: Tap::new(ipc, nodes::DAEMON_TELEMETRY)?,
         })
     }
 
@@ -114,7 +115,7 @@ pub fn run(
     live: bool,
     shutdown: impl Fn() -> bool,
 ) -> Result<RecorderSummary> {
-    let ipc = Ipc::new("recorder")?;
+    let ipc = Ipc::new(nodes::RECORDER)?;
     let file = run_dir.join(FILE);
     let options =
         McapWriteOptions::new().compression(Some(McapCompression::Lz4)).chunk_size(Some(CHUNK_BYTES));

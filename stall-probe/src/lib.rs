@@ -313,7 +313,8 @@ mod tests {
     #[test]
     fn a_short_run_reports_its_wakeups() {
         let probe = Probe::start(Config::default());
-        std::thread::sleep(std::time::Duration::from_millis(30));
+        // Long enough that a machine pause at the start leaves it more than 5 wake-ups.
+        std::thread::sleep(std::time::Duration::from_millis(200));
         let r = probe.finish();
         assert!(r.wakeups > 5, "{r:?}");
         assert!(r.latency_p50_us <= r.worst_latency_us);

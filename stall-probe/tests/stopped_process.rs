@@ -17,9 +17,10 @@ fn a_sigstopped_probe_reports_the_stop_as_one_stall() {
         .unwrap();
     let pid = child.id() as i32;
     std::thread::sleep(Duration::from_millis(200));
-    let stopped_ns = ipc_types::clock::monotonic_ns();
     // SAFETY: plain kill(2) on our own child.
     unsafe { libc::kill(pid, libc::SIGSTOP) };
+    // Read after the stop: were this thread held before it, the stall would start later.
+    let stopped_ns = ipc_types::clock::monotonic_ns();
     std::thread::sleep(Duration::from_millis(60));
     let continued_ns = ipc_types::clock::monotonic_ns();
     unsafe { libc::kill(pid, libc::SIGCONT) };

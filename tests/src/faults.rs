@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use daemon::telemetry::{MissWindow, read_misses};
-use ipc_types::messages::{CommandMode, PlantMode, PlantState, TorqueCommand};
+use ipc_types::messages::{ActuatorFeedback, CommandMode, PlantMode, PlantState, TorqueCommand};
 use scenario::Scenario;
 use stall_probe::Report;
 
@@ -197,18 +197,12 @@ pub fn last_acted_capture_before(cmds: &[TorqueCommand], t_ns: u64) -> Option<u6
         .max()
 }
 
-/// Speed (max of |v|, |omega|) at the last truth sample before `t_ns`.
 /// Where the plant began to brake on its own after `after_ns` (its TRACK expired, or its
 /// watchdog tripped), and, if it was the expiry, a check that it came within a tick of the last
 /// TRACK's validity. A `safe` command is valid for its hold only, so it expires long before the
 /// watchdog trips.
 pub fn own_braking_start(rec: &Recording, after_ns: u64, b: &Bounds) -> u64 {
-    let braking = rec
-        .feedback
-        .iter()
-        .map(|(_, f)| f)
-        .filter(|f| f.time_ns > after_ns)
-        .find(|f| f.plant_mode == PlantMode::Expired as u8 || f.plant_mode == PlantMode::Watchdog as u8)
+    let braking = first_feedback_in(rec, after_ns, &[PlantMode::Expired, PlantMode::Watchdog])
         .expect("the plant never braked on its own");
     if braking.plant_mode == PlantMode::Expired as u8 {
         let last_valid = rec
@@ -224,6 +218,28 @@ pub fn own_braking_start(rec: &Recording, after_ns: u64, b: &Bounds) -> u64 {
     braking.time_ns
 }
 
+/// Where the plant began to brake after `after_ns`, on a STOP or on its own. After the pose
+/// stream ends, a `safe` TRACK (valid for its hold) expires before the daemon's STOP comes, and
+/// the robot brakes from there: its speed at the STOP may already be nearly 0.
+pub fn braking_start(rec: &Recording, after_ns: u64) -> u64 {
+    first_feedback_in(rec, after_ns, &[PlantMode::Brake, PlantMode::Expired, PlantMode::Watchdog])
+        .expect("the plant never braked")
+        .time_ns
+}
+
+/// The plant's first feedback after `after_ns` in one of `modes`.
+fn first_feedback_in<'a>(
+    rec: &'a Recording,
+    after_ns: u64,
+    modes: &[PlantMode],
+) -> Option<&'a ActuatorFeedback> {
+    rec.feedback
+        .iter()
+        .map(|(_, f)| f)
+        .find(|f| f.time_ns > after_ns && modes.iter().any(|m| f.plant_mode == *m as u8))
+}
+
+/// Speed (max of |v|, |omega|) at the last truth sample before `t_ns`.
 pub fn speed_at(rec: &Recording, t_ns: u64) -> f64 {
     rec.truth.iter().rev().find(|(_, t)| t.time_ns <= t_ns).map_or(0.0, |(_, t)| t.v.abs().max(t.omega.abs()))
 }

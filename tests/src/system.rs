@@ -363,11 +363,13 @@ impl Recorder {
             stall_probe::Probe::start(stall_probe::Config { fifo_priority: priority, ..Default::default() });
         let handle = std::thread::spawn(move || {
             let ipc = Ipc::in_namespace("test-recorder", &namespace).unwrap();
-            let poses = ipc.receiver::<MocapPose>().unwrap();
-            let commands = ipc.receiver::<TorqueCommand>().unwrap();
-            let truth = ipc.receiver::<PlantState>().unwrap();
-            let feedback = ipc.receiver::<ActuatorFeedback>().unwrap();
-            let status = ipc.receiver::<DaemonStatus>().unwrap();
+            // Deep buffers: this thread runs below every real-time process, and a pause of it
+            // must not lose a sample a test counts (a topic's own depth is 4 ms to 24 ms).
+            let poses = ipc.recording_receiver::<MocapPose>().unwrap();
+            let commands = ipc.recording_receiver::<TorqueCommand>().unwrap();
+            let truth = ipc.recording_receiver::<PlantState>().unwrap();
+            let feedback = ipc.recording_receiver::<ActuatorFeedback>().unwrap();
+            let status = ipc.recording_receiver::<DaemonStatus>().unwrap();
             ready_tx.send(()).unwrap();
             let mut rec = Recording {
                 poses: Vec::new(),

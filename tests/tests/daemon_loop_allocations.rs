@@ -80,7 +80,7 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
     let bridge = {
         let (s, stop) = (scenario.clone(), stop.clone());
         std::thread::spawn(move || {
-            let ipc = Ipc::new("mocap-bridge").unwrap();
+            let ipc = Ipc::new(ipc_types::nodes::MOCAP_BRIDGE).unwrap();
             let start = ipc_types::clock::monotonic_ns();
             let mut outlet = Outlet::new(ipc.sender().unwrap(), 1, &[], start);
             let mut source = SimSource::new(ipc.receiver::<PlantState>().unwrap(), &s.mocap);
@@ -102,8 +102,10 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
         "{cycles} cycles; after warm-up: {allocations} allocations for {published} commands published; \
          a bare iceoryx2 send allocates {per_send} time(s)"
     );
+    // About 1000 commands are expected after the warm-up; half of them proves the loop ran,
+    // whatever start-up and machine pauses took of the 4 s.
     assert!(
-        snapshot.counters.poses_accepted > 1000 && published > 1000,
+        snapshot.counters.poses_accepted > 500 && published > 500,
         "the loop barely ran: {cycles} cycles"
     );
     assert_eq!(

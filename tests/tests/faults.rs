@@ -5,11 +5,12 @@
 //! `FAULT-RESULT` line with its bound and the worst measured reaction (docs/faults.md).
 
 use std::collections::HashMap;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use daemon::telemetry::read_misses;
 use ipc_types::clock::monotonic_ns;
-use ipc_types::messages::{CommandMode, Message, PlantMode, StopReason, TorqueCommand};
+use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, StopReason, TorqueCommand};
+use ipc_types::nodes;
 use ipc_types::services::Ipc;
 use scenario::Scenario;
 use tests::faults::*;
@@ -421,7 +422,12 @@ fn feedback_fault(name: &str, kind: &str) {
             .iter()
             .find(|c| c.publish_time_ns > fresh && c.stop_reason == StopReason::FeedbackStale as u8)
             .expect("no feedback-stale STOP");
-        assert!(stale_stop.publish_time_ns < end, "{name}: the feedback-stale STOP came after the fault");
+        // Inside the window, unless a machine stall held the daemon past its end.
+        let held = run.rec.stalls.overlap_ns(fresh, stale_stop.publish_time_ns);
+        assert!(
+            stale_stop.publish_time_ns < end + held,
+            "{name}: the feedback-stale STOP came after the fault"
+        );
         let reaction =
             check_reaction(name, fresh, stop.publish_time_ns, run.b.feedback_stop_ns(), &run.rec.stalls);
         reactions.push(reaction);
@@ -455,7 +461,7 @@ fn plant_refuses_lying_commands() {
     h.wait_ready::<ipc_types::messages::PlantState>();
     let rec = h.record();
     // It stands in for this run's daemon (paired), so the plant's own command checks are tested.
-    let ipc = Ipc::paired("daemon", &h.namespace, &h.token).unwrap();
+    let ipc = Ipc::paired(nodes::DAEMON, &h.namespace, &h.token).unwrap();
     let tx = ipc.sender::<TorqueCommand>().unwrap();
     let cmd = |mode: u8, tau: f64, seq: u64| {
         let now = monotonic_ns();
@@ -477,10 +483,22 @@ fn plant_refuses_lying_commands() {
         tx.send(&cmd(CommandMode::Track as u8, 0.05, seq)).unwrap();
         std::thread::sleep(Duration::from_micros(3030));
     }
-    for i in 0..300 {
+    // Each lying command goes out once the plant has refused the one before: a pause of the
+    // plant would otherwise overflow its 8-deep buffer and lose lying commands uncounted.
+    let feedback = ipc.recording_receiver::<ActuatorFeedback>().unwrap();
+    let lying_commands: u64 = 300;
+    let mut refused = 0;
+    for i in 0..lying_commands {
         seq += 1;
         let c = if i % 2 == 0 { cmd(CommandMode::Track as u8, f64::NAN, seq) } else { cmd(7, 0.05, seq) };
         tx.send(&c).unwrap();
+        let give_up = Instant::now() + Duration::from_secs(5);
+        while refused <= i && Instant::now() < give_up {
+            std::thread::sleep(Duration::from_micros(500));
+            while let Some(f) = feedback.receive().unwrap() {
+                refused = refused.max(f.commands_rejected);
+            }
+        }
         std::thread::sleep(Duration::from_micros(3030));
     }
     let rec = rec.finish();
@@ -488,8 +506,19 @@ fn plant_refuses_lying_commands() {
     assert!(plant.wait(Duration::from_secs(10)).success());
     let fb: Vec<_> = rec.feedback.iter().map(|(_, f)| *f).collect();
     let rejected = fb.iter().map(|f| f.commands_rejected).max().unwrap();
-    assert!(rejected >= 290, "{name}: the plant refused only {rejected} of 300 lying commands");
-    let tripped = fb.iter().find(|f| f.plant_mode == PlantMode::Watchdog as u8).expect("no watchdog");
+    assert_eq!(
+        rejected, lying_commands,
+        "{name}: the plant refused {rejected} of {lying_commands} lying commands"
+    );
+    // The trip that stays: the last entry into watchdog braking (a pause of this test's thread
+    // in the valid phase may trip it earlier, and the next valid command releases it).
+    let watchdog = PlantMode::Watchdog as u8;
+    let tripped = fb
+        .windows(2)
+        .rev()
+        .find(|w| w[0].plant_mode != watchdog && w[1].plant_mode == watchdog)
+        .map(|w| w[1])
+        .expect("no watchdog");
     let reaction = check_reaction(
         name,
         tripped.last_command_receive_ns,
@@ -580,13 +609,13 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
                 .unwrap();
             let stop = first_stop_for(&cmds, last_pose, StopReason::SourceEnded)
                 .expect("the clean stop was not announced");
-            (last_pose, stop.publish_time_ns, 2 * b.frame_ns, stop.publish_time_ns)
+            (last_pose, stop.publish_time_ns, 2 * b.frame_ns, braking_start(&rec, last_pose))
         }
         Target::Bridge => {
             // Measured from the last pose the daemon acted on.
             let last_good = last_acted_capture_before(&cmds, signalled_ns + b.frame_ns).unwrap();
             let stop = first_stop_after(&cmds, last_good).expect("no STOP");
-            (last_good, stop.publish_time_ns, b.pose_deadline_ns + b.frame_ns, stop.publish_time_ns)
+            (last_good, stop.publish_time_ns, b.pose_deadline_ns + b.frame_ns, braking_start(&rec, last_good))
         }
         Target::Daemon => {
             let fb: Vec<_> =
@@ -669,8 +698,9 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
     let mut rest_ms = f64::NAN;
     if target != Target::Plant && resume_after.is_none() {
         let speed = speed_at(&rec, braking_ns);
-        // Seen once in CI (speed 0 at the braking start, 2026-12-16), not reproduced since: the
-        // message carries what is needed to tell a missing record from a robot at rest.
+        // Seen once in CI (speed 0 at the braking start, 2026-12-16), when the braking start
+        // was taken at the daemon's STOP: the TRACK had expired before it and the robot had
+        // already braked. The message tells a missing record from a robot at rest.
         let last_cmd = cmds.iter().rev().find(|c| c.publish_time_ns < signalled_ns).map(|c| c.mode);
         let truth_span =
             rec.truth.first().zip(rec.truth.last()).map(|((_, a), (_, b))| (a.time_ns, b.time_ns));
@@ -902,13 +932,13 @@ fn rogue_command_publisher_is_refused() {
     h.wait_ready::<ipc_types::messages::PlantState>();
     let rec = h.record();
     for rogue in [
-        Ipc::paired("daemon", &h.namespace, "not-this-runs-token").unwrap(),
+        Ipc::paired(nodes::DAEMON, &h.namespace, "not-this-runs-token").unwrap(),
         Ipc::in_namespace("robot-tool", &h.namespace).unwrap(),
     ] {
         send_tracks(&rogue, 150, &b);
     }
     let paired_from = monotonic_ns();
-    send_tracks(&Ipc::paired("daemon", &h.namespace, &h.token).unwrap(), 100, &b);
+    send_tracks(&Ipc::paired(nodes::DAEMON, &h.namespace, &h.token).unwrap(), 100, &b);
     let rec = rec.finish();
     plant.signal(libc::SIGTERM);
     assert!(plant.wait(Duration::from_secs(10)).success());
@@ -953,7 +983,7 @@ fn rogue_pose_publisher_is_refused() {
     let mut daemon = h.spawn("daemon", "daemon", &["--scenario", scenario, "--run-dir", dir]);
     h.wait_ready::<TorqueCommand>();
     {
-        let rogue = Ipc::paired("mocap-bridge", &h.namespace, "not-this-runs-token").unwrap();
+        let rogue = Ipc::paired(nodes::MOCAP_BRIDGE, &h.namespace, "not-this-runs-token").unwrap();
         let tx = rogue.sender::<ipc_types::messages::MocapPose>().unwrap();
         for frame in 0..300 {
             let now = monotonic_ns();

@@ -5,7 +5,8 @@ use std::time::Duration;
 use ipc_types::messages::{CommandMode, PlantMode};
 use scenario::Scenario;
 use tests::faults::{
-    Bounds, at_rest_from, check_reaction, commands, first_stop_after, own_braking_start, speed_at,
+    Bounds, at_rest_from, braking_start, check_reaction, commands, first_stop_after, own_braking_start,
+    speed_at,
 };
 use tests::system::{Harness, bins, report, serial, supervisor, workspace};
 
@@ -110,14 +111,27 @@ fn killing_the_mocap_bridge_stops_the_robot_within_the_pose_deadline() {
         "TRACK commands after the pose source died"
     );
 
-    let speed =
-        rec.truth.iter().rev().find(|(_, t)| t.time_ns <= stop_ns).map(|(_, t)| t.v.abs().max(t.omega.abs()));
-    let speed = speed.expect("no truth before the STOP");
+    // The robot brakes from the STOP, or from its last TRACK's expiry if that came first.
+    let braking = braking_start(&rec, last_pose.capture_time_ns);
+    if braking > stop_ns {
+        check_reaction(
+            "braking on the STOP",
+            stop_ns,
+            braking,
+            2 * (1e9 / s.plant.rate_hz) as u64,
+            &rec.stalls,
+        );
+    }
+    let speed = speed_at(&rec, braking);
     assert!(speed > 0.05, "the robot was not moving when the bridge died ({speed}): the test proves nothing");
-    let rest = at_rest_from(&rec, stop_ns).expect("the plant never came to rest");
+    let rest = at_rest_from(&rec, braking).expect("the plant never came to rest");
     let bound = Bounds::of(&s).braking_ns(speed);
-    println!("at rest {:.1} ms after STOP from {speed:.3} (bound {:.1} ms)", ms(rest - stop_ns), ms(bound));
-    check_reaction("at rest", stop_ns, rest, bound, &rec.stalls);
+    println!(
+        "at rest {:.1} ms after braking from {speed:.3} (bound {:.1} ms)",
+        ms(rest - braking),
+        ms(bound)
+    );
+    check_reaction("at rest", braking, rest, bound, &rec.stalls);
 }
 
 /// Killing the daemon mid-run: the plant's watchdog brakes within its timeout (checked at the
@@ -130,6 +144,7 @@ fn killing_the_daemon_trips_the_plant_watchdog_within_its_timeout() {
     let rec = h.record();
     let mut sys = h.start_system(&path);
     h.wait_until_driving(Duration::from_secs(2), 0.1);
+    let killed_ns = ipc_types::clock::monotonic_ns();
     sys.daemon.signal(libc::SIGKILL);
     sys.daemon.wait(Duration::from_secs(5));
     std::thread::sleep(Duration::from_secs(2));
@@ -143,7 +158,8 @@ fn killing_the_daemon_trips_the_plant_watchdog_within_its_timeout() {
         .feedback
         .iter()
         .map(|(_, f)| f)
-        .find(|f| f.plant_mode == PlantMode::Watchdog as u8)
+        // After the kill: a pause of the daemon before it may trip the watchdog for a while.
+        .find(|f| f.time_ns > killed_ns && f.plant_mode == PlantMode::Watchdog as u8)
         .expect("the watchdog never tripped");
     let silent = check_reaction(
         "watchdog",
@@ -274,14 +290,20 @@ fn a_panicking_daemon_sends_stop_on_its_way_out() {
         cmds[cmds.len().saturating_sub(10)..].iter().any(|c| c.mode == CommandMode::Track as u8),
         "the daemon was not driving when it died"
     );
-    // The plant braked on that STOP, not by its watchdog.
-    let braked = rec
-        .feedback
+    // The plant braked on that STOP, not by its watchdog (its last TRACK may expire first, if
+    // a pause delays the STOP past the TRACK's hold).
+    let after: Vec<_> =
+        rec.feedback.iter().map(|(_, f)| f).filter(|f| f.time_ns >= last.publish_time_ns).collect();
+    let braked = after
         .iter()
-        .map(|(_, f)| f)
-        .find(|f| f.time_ns >= last.publish_time_ns && f.plant_mode != PlantMode::Track as u8)
-        .expect("the plant never braked");
-    assert_eq!(braked.plant_mode, PlantMode::Brake as u8, "{braked:?}");
+        .position(|f| f.plant_mode == PlantMode::Brake as u8)
+        .expect("the plant never braked on the STOP");
+    assert!(
+        after[..braked].iter().all(|f| f.plant_mode != PlantMode::Watchdog as u8),
+        "the watchdog tripped before the STOP was applied: {:?}",
+        &after[..=braked]
+    );
+    let braked = after[braked];
     let tick = (1e9 / s.plant.rate_hz) as u64;
     check_reaction("brake after the exit STOP", last.publish_time_ns, braked.time_ns, 2 * tick, &rec.stalls);
 }

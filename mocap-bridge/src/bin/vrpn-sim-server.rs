@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use clap::Parser;
 use ipc_types::clock::{monotonic_ns, realtime_ns};
 use ipc_types::messages::PlantState;
+use ipc_types::nodes;
 use ipc_types::services::Ipc;
 use mocap_bridge::bridge::{self, Pacing};
 use mocap_bridge::frame::to_mocap;
@@ -72,8 +73,8 @@ fn main() -> anyhow::Result<()> {
     let m = &scenario.mocap;
     let endpoint = vrpn::client::Server::parse(&m.vrpn.server).map_err(anyhow::Error::msg)?;
     let server = TestServer::bind("127.0.0.1", endpoint.port, &[m.vrpn.tracker.as_str()])?;
-    let ipc = Ipc::new("vrpn-sim-server")?;
-    let mut source = SimSource::new(ipc.receiver_from::<PlantState>("plant-sim")?, m);
+    let ipc = Ipc::new(nodes::VRPN_SIM_SERVER)?;
+    let mut source = SimSource::new(ipc.receiver_from::<PlantState>(nodes::PLANT_SIM)?, m);
     println!("listening on {}", server.port());
     let wall_minus_mono = realtime_ns() as i128 - monotonic_ns() as i128;
     let mut sink =

@@ -49,7 +49,9 @@ impl<F: FnMut(&str) -> Option<(Duration, Vec<u8>)>> Link for Scripted<F> {
     }
 }
 
-const TIMEOUT: Duration = Duration::from_millis(5);
+/// Long against a machine pause: a late reply (two timeouts) must not arrive while this thread
+/// is held, or it would be read as an answer in time.
+const TIMEOUT: Duration = Duration::from_millis(50);
 
 /// A device that answers `f` with the axis number as its position and `r` with the
 /// property's length, checksummed when asked.

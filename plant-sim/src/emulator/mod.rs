@@ -17,6 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use controller::transform::{Torques, wheel_speeds};
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::PlantState;
+use ipc_types::nodes;
 use ipc_types::services::Ipc;
 use odrive::protocol::{DEVICE_LINE_ENDS, Line, LineReader};
 use scenario::{FaultKind, FaultSite, Scenario};
@@ -56,7 +57,7 @@ pub fn run(
     shutdown: &AtomicBool,
 ) -> anyhow::Result<EmulatorSummary> {
     let o = &scenario.hardware.odrive;
-    let ipc = Ipc::new("plant-sim")?;
+    let ipc = Ipc::new(nodes::PLANT_SIM)?;
     let truth = ipc.sender::<PlantState>()?;
     let mut pty = Some(Pty::open()?);
     pty.as_ref().expect("just opened").link(link)?;
