@@ -21,8 +21,8 @@ impl Interface {
     /// only.
     pub fn feedback_node(self) -> &'static str {
         match self {
-            Interface::Sim => ipc_types::nodes::PLANT_SIM,
-            Interface::Odrive => ipc_types::nodes::ACTUATOR,
+            Interface::Sim => node_names::PLANT_SIM,
+            Interface::Odrive => node_names::ACTUATOR,
         }
     }
 }

@@ -218,6 +218,22 @@ pub fn own_braking_start(rec: &Recording, after_ns: u64, b: &Bounds) -> u64 {
     braking.time_ns
 }
 
+/// Every entry of the plant into watchdog braking came after at least `watchdog_ns` without a
+/// command it accepted (a machine pause only lengthens the silence: this holds whatever the
+/// machine did).
+pub fn assert_watchdog_never_early(rec: &Recording, watchdog_ns: u64) {
+    let watchdog = PlantMode::Watchdog as u8;
+    for w in rec.feedback.windows(2) {
+        let (before, f) = (&w[0].1, &w[1].1);
+        if before.plant_mode != watchdog && f.plant_mode == watchdog {
+            assert!(
+                f.time_ns - f.last_command_receive_ns >= watchdog_ns,
+                "the watchdog tripped early: {f:?}"
+            );
+        }
+    }
+}
+
 /// Where the plant began to brake after `after_ns`, on a STOP or on its own. After the pose
 /// stream ends, a `safe` TRACK (valid for its hold) expires before the daemon's STOP comes, and
 /// the robot brakes from there: its speed at the STOP may already be nearly 0.

@@ -483,42 +483,58 @@ fn plant_refuses_lying_commands() {
         tx.send(&cmd(CommandMode::Track as u8, 0.05, seq)).unwrap();
         std::thread::sleep(Duration::from_micros(3030));
     }
+    // What the plant had refused before the lies (a valid command a pause made too old counts
+    // too): read from a tick well after the last valid command.
+    let feedback = ipc.recording_receiver::<ActuatorFeedback>().unwrap();
+    let valid_sent_ns = monotonic_ns();
+    let mut refused = 0;
+    let mut read_until = |done: &dyn Fn(&ActuatorFeedback) -> bool, what: &str| {
+        let give_up = Instant::now() + Duration::from_secs(5);
+        loop {
+            while let Some(f) = feedback.receive().unwrap() {
+                refused = refused.max(f.commands_rejected);
+                if done(&f) {
+                    return refused;
+                }
+            }
+            assert!(Instant::now() < give_up, "{name}: no feedback {what} ({refused} refused)");
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    };
+    let base = read_until(&|f| f.time_ns > valid_sent_ns + 2 * b.tick_ns, "after the valid commands");
     // Each lying command goes out once the plant has refused the one before: a pause of the
     // plant would otherwise overflow its 8-deep buffer and lose lying commands uncounted.
-    let feedback = ipc.recording_receiver::<ActuatorFeedback>().unwrap();
     let lying_commands: u64 = 300;
-    let mut refused = 0;
     for i in 0..lying_commands {
         seq += 1;
         let c = if i % 2 == 0 { cmd(CommandMode::Track as u8, f64::NAN, seq) } else { cmd(7, 0.05, seq) };
         tx.send(&c).unwrap();
-        let give_up = Instant::now() + Duration::from_secs(5);
-        while refused <= i && Instant::now() < give_up {
-            std::thread::sleep(Duration::from_micros(500));
-            while let Some(f) = feedback.receive().unwrap() {
-                refused = refused.max(f.commands_rejected);
-            }
-        }
+        read_until(&|f| f.commands_rejected > base + i, "refusing the lying command");
         std::thread::sleep(Duration::from_micros(3030));
     }
     let rec = rec.finish();
     plant.signal(libc::SIGTERM);
     assert!(plant.wait(Duration::from_secs(10)).success());
     let fb: Vec<_> = rec.feedback.iter().map(|(_, f)| *f).collect();
-    let rejected = fb.iter().map(|f| f.commands_rejected).max().unwrap();
+    let rejected = fb.iter().map(|f| f.commands_rejected).max().unwrap() - base;
     assert_eq!(
         rejected, lying_commands,
         "{name}: the plant refused {rejected} of {lying_commands} lying commands"
     );
     // The trip that stays: the last entry into watchdog braking (a pause of this test's thread
-    // in the valid phase may trip it earlier, and the next valid command releases it).
+    // in the valid phase may trip it earlier, and the next valid command releases it), and no
+    // entry ever came before the timeout.
+    assert_watchdog_never_early(&rec, b.watchdog_ns);
     let watchdog = PlantMode::Watchdog as u8;
-    let tripped = fb
-        .windows(2)
+    let entry = (1..fb.len())
         .rev()
-        .find(|w| w[0].plant_mode != watchdog && w[1].plant_mode == watchdog)
-        .map(|w| w[1])
+        .find(|&i| fb[i - 1].plant_mode != watchdog && fb[i].plant_mode == watchdog)
         .expect("no watchdog");
+    assert!(
+        fb[entry..].iter().all(|f| f.plant_mode == watchdog),
+        "{name}: a lying command released the watchdog"
+    );
+    let tripped = fb[entry];
     let reaction = check_reaction(
         name,
         tripped.last_command_receive_ns,

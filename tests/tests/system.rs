@@ -5,8 +5,8 @@ use std::time::Duration;
 use ipc_types::messages::{CommandMode, PlantMode};
 use scenario::Scenario;
 use tests::faults::{
-    Bounds, at_rest_from, braking_start, check_reaction, commands, first_stop_after, own_braking_start,
-    speed_at,
+    Bounds, assert_watchdog_never_early, at_rest_from, braking_start, check_reaction, commands,
+    first_stop_after, own_braking_start, speed_at,
 };
 use tests::system::{Harness, bins, report, serial, supervisor, workspace};
 
@@ -172,6 +172,8 @@ fn killing_the_daemon_trips_the_plant_watchdog_within_its_timeout() {
     let bound = (s.plant.watchdog_timeout_ms * 1e6) as u64 + 2 * tick_ns;
     println!("watchdog braked {:.3} ms after the last command (bound {:.3} ms)", ms(silent), ms(bound));
     assert!(silent >= (s.plant.watchdog_timeout_ms * 1e6) as u64, "tripped early");
+    // Nor did any trip before the kill (a pause of the daemon may cause one) come early.
+    assert_watchdog_never_early(&rec, (s.plant.watchdog_timeout_ms * 1e6) as u64);
 
     // The last TRACK expired before the watchdog tripped: the robot brakes from there.
     let b = Bounds::of(&s);

@@ -30,8 +30,10 @@ impl<F: FnMut(&str) -> Option<(Duration, Vec<u8>)>> Link for Scripted<F> {
     fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> std::io::Result<usize> {
         let deadline = Instant::now() + timeout;
         loop {
+            // Due by this wait's deadline, whenever this thread looks: a machine pause never
+            // turns a late reply into one in time.
             if let Some((due, bytes)) = self.inbox.front_mut()
-                && *due <= Instant::now()
+                && *due <= Instant::now().min(deadline)
             {
                 let n = bytes.len().min(self.chunk).min(buf.len());
                 buf[..n].copy_from_slice(&bytes[..n]);

@@ -1,5 +1,5 @@
 //! The iceoryx2 node of each process, named once. A process's publishers are named after its
-//! node and the run's token, and a pairing receiver ([`crate::services::Ipc::receiver_from`])
+//! node and the run's token, and a pairing receiver (`ipc_types::services::Ipc::receiver_from`)
 //! names the writer it trusts by the same constant, so the two can never drift apart.
 
 pub const MOCAP_BRIDGE: &str = "mocap-bridge";
