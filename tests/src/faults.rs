@@ -220,14 +220,14 @@ pub fn own_braking_start(rec: &Recording, after_ns: u64, b: &Bounds) -> u64 {
 
 /// Every entry of the plant into watchdog braking came after at least `watchdog_ns` without a
 /// command it accepted (a machine pause only lengthens the silence: this holds whatever the
-/// machine did).
+/// machine did). For runs without feedback faults, which stamp feedback with an old time.
 pub fn assert_watchdog_never_early(rec: &Recording, watchdog_ns: u64) {
     let watchdog = PlantMode::Watchdog as u8;
     for w in rec.feedback.windows(2) {
         let (before, f) = (&w[0].1, &w[1].1);
         if before.plant_mode != watchdog && f.plant_mode == watchdog {
             assert!(
-                f.time_ns - f.last_command_receive_ns >= watchdog_ns,
+                f.time_ns.saturating_sub(f.last_command_receive_ns) >= watchdog_ns,
                 "the watchdog tripped early: {f:?}"
             );
         }

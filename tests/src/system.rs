@@ -379,9 +379,14 @@ impl Recorder {
                 status: Vec::new(),
                 stalls: stall_probe::Report::default(),
             };
-            while !flag.load(Ordering::Relaxed) {
+            // Until stopped, and one pass after: what was published before the stop is kept.
+            let mut last_pass = false;
+            while !last_pass {
+                last_pass = flag.load(Ordering::Relaxed);
                 // Wake on commands, at least every millisecond for the 1 kHz plant topics.
-                commands.wait_until(monotonic_ns() + 1_000_000).unwrap();
+                if !last_pass {
+                    commands.wait_until(monotonic_ns() + 1_000_000).unwrap();
+                }
                 let now = monotonic_ns();
                 while let Some(m) = poses.receive().unwrap() {
                     rec.poses.push((now, m));

@@ -484,7 +484,8 @@ fn plant_refuses_lying_commands() {
         std::thread::sleep(Duration::from_micros(3030));
     }
     // What the plant had refused before the lies (a valid command a pause made too old counts
-    // too): read from a tick well after the last valid command.
+    // too): read from the tick after the first one stamped after the last valid send. That one
+    // was published after the send, so the next tick's drain has every valid command.
     let feedback = ipc.recording_receiver::<ActuatorFeedback>().unwrap();
     let valid_sent_ns = monotonic_ns();
     let mut refused = 0;
@@ -501,7 +502,8 @@ fn plant_refuses_lying_commands() {
             std::thread::sleep(Duration::from_micros(500));
         }
     };
-    let base = read_until(&|f| f.time_ns > valid_sent_ns + 2 * b.tick_ns, "after the valid commands");
+    read_until(&|f| f.time_ns > valid_sent_ns, "after the valid commands");
+    let base = read_until(&|_| true, "a tick later");
     // Each lying command goes out once the plant has refused the one before: a pause of the
     // plant would otherwise overflow its 8-deep buffer and lose lying commands uncounted.
     let lying_commands: u64 = 300;
