@@ -80,18 +80,23 @@ impl Bounds {
 }
 
 /// A reaction from `from_ns` to `to_ns`, held to `bound_ns`: a reaction may be late by no more
-/// than the machine stood still in between (a stall holds every process up by its length).
+/// than the machine stood still in between (a stall holds every process up by its length), plus
+/// what the probe cannot see there ([`Report::blind_ns`], the rule the run summary's explanations
+/// use too: a pause below its threshold, and a period before each stall it recorded).
 /// Returns the reaction.
 pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stalls: &Report) -> u64 {
     let reaction = to_ns.saturating_sub(from_ns);
-    let allowance = stalls.overlap_ns(from_ns, to_ns);
+    let stalled = stalls.overlap_ns(from_ns, to_ns);
+    let blind = stalls.blind_ns(from_ns, to_ns);
+    let allowance = stalled + blind;
     let ms = |ns: u64| ns as f64 * 1e-6;
     assert!(
         reaction <= bound_ns + allowance,
-        "{what}: {:.3} ms, bound {:.3} ms + {:.3} ms of machine stalls in between",
+        "{what}: {:.3} ms, bound {:.3} ms + {:.3} ms of machine stalls in between + {:.3} ms the probe cannot see",
         ms(reaction),
         ms(bound_ns),
-        ms(allowance)
+        ms(stalled),
+        ms(blind)
     );
     if reaction > bound_ns {
         // Only a probe above every thread of the system tells the machine's stalls from the
@@ -101,9 +106,10 @@ pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stall
             "{what}: over its bound, and the stall probe did not run at real-time priority"
         );
         println!(
-            "{what}: {:.3} ms, over the bound by less than the {:.3} ms the machine stalled",
+            "{what}: {:.3} ms, over the bound by less than the {:.3} ms the machine stalled (+ {:.3} ms unseen)",
             ms(reaction),
-            ms(allowance)
+            ms(stalled),
+            ms(blind)
         );
     }
     reaction
