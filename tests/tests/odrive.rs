@@ -7,6 +7,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use daemon::telemetry::read_misses;
 use ipc_types::messages::{ActuatorFeedback, CommandMode, PlantMode, TorqueCommand};
 use scenario::Scenario;
 use tests::faults::{Bounds, check_reaction, commands, first_acting_after, first_stop_after, result_row};
@@ -239,7 +240,20 @@ fn bad_replies_stop_then_resume(name: &str, fault: &str, what: &str) {
         (actuator["faults_axis"].as_u64(), actuator["faults_unreachable"].as_u64()),
         (Some(0), Some(0))
     );
-    assert!(plant["final_rho_m"].as_f64().unwrap() < 0.05, "not parked after the window: {plant}");
+    // Parked after the window, unless the machine kept the daemon stopped: then it missed pose
+    // deadlines after the window, and a stall explains every one.
+    if plant["final_rho_m"].as_f64().unwrap() >= 0.05 {
+        let after: Vec<_> = read_misses(&h.dir).unwrap().into_iter().filter(|m| m.since_ns > t1).collect();
+        assert!(
+            !after.is_empty()
+                && after.iter().all(|m| rec.stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)),
+            "not parked after the window, and no machine stall explains it: {after:?} {plant}"
+        );
+        println!(
+            "{name}: not parked: {} pose deadlines missed after the window, each in a machine stall",
+            after.len()
+        );
+    }
     assert!(plant["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{plant}");
     assert_axes_idle(&plant["odrive"]);
     result_row(
