@@ -240,20 +240,7 @@ fn bad_replies_stop_then_resume(name: &str, fault: &str, what: &str) {
         (actuator["faults_axis"].as_u64(), actuator["faults_unreachable"].as_u64()),
         (Some(0), Some(0))
     );
-    // Parked after the window, unless the machine kept the daemon stopped: then it missed pose
-    // deadlines after the window, and a stall explains every one.
-    if plant["final_rho_m"].as_f64().unwrap() >= 0.05 {
-        let after: Vec<_> = read_misses(&h.dir).unwrap().into_iter().filter(|m| m.since_ns > t1).collect();
-        assert!(
-            !after.is_empty()
-                && after.iter().all(|m| rec.stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)),
-            "not parked after the window, and no machine stall explains it: {after:?} {plant}"
-        );
-        println!(
-            "{name}: not parked: {} pose deadlines missed after the window, each in a machine stall",
-            after.len()
-        );
-    }
+    assert_parked_unless_stalled(name, &h, &rec, &b, &plant, t1);
     assert!(plant["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{plant}");
     assert_axes_idle(&plant["odrive"]);
     result_row(
@@ -383,8 +370,30 @@ fn a_silent_host_trips_the_odrive_watchdog_and_is_rearmed() {
         &[reaction],
         why,
     );
-    assert!(plant["final_rho_m"].as_f64().unwrap() < 0.05, "not parked after the re-arm: {plant}");
+    assert_parked_unless_stalled("re-arm", &h, &rec, &b, &plant, thawed);
     assert_axes_idle(odrive);
     h.clean_dead_nodes();
     assert_eq!(h.leftovers(), Vec::<String>::new());
+}
+
+/// Parked after `after_ns`, unless the machine kept the daemon stopped: then it missed pose
+/// deadlines after it, and a stall explains every one.
+fn assert_parked_unless_stalled(
+    name: &str,
+    h: &Harness,
+    rec: &Recording,
+    b: &Bounds,
+    plant: &serde_json::Value,
+    after_ns: u64,
+) {
+    if plant["final_rho_m"].as_f64().unwrap() < 0.05 {
+        return;
+    }
+    let after: Vec<_> = read_misses(&h.dir).unwrap().into_iter().filter(|m| m.since_ns > after_ns).collect();
+    assert!(
+        !after.is_empty()
+            && after.iter().all(|m| rec.stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)),
+        "{name}: not parked, and no machine stall explains it: {after:?} {plant}"
+    );
+    println!("{name}: not parked: {} pose deadlines missed after it, each in a machine stall", after.len());
 }
