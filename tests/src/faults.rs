@@ -115,6 +115,22 @@ pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stall
     reaction
 }
 
+/// How many pose deadlines the daemon in `dir` missed that a stall of the machine explains: a
+/// run where the machine held the system this often tested the machine, not the system
+/// ([`HELD_MISSES`]).
+pub fn held_misses(dir: &Path, b: &Bounds, stalls: &Report) -> usize {
+    let misses = read_misses(dir).expect("reading the daemon's missed deadlines");
+    misses.iter().filter(|m| stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)).count()
+}
+
+/// Deadline misses explained by the machine's stalls from which a fault run is repeated: a
+/// quiet run has none to a few, and a machine that held the daemon 99 times in 4 s (seen in
+/// CI) kept it from ever tracking, so a fault had nothing to interrupt.
+pub const HELD_MISSES: usize = 10;
+
+/// Attempts at a fault run before its checks judge the last one, whatever the machine did.
+pub const RUN_ATTEMPTS: usize = 3;
+
 /// The deadlines the daemon in `dir` missed that no stall of the machine explains, outside the
 /// windows `[from, to]` of `injected` (where the fault itself is the explanation).
 pub fn unexplained_misses(

@@ -29,7 +29,23 @@ struct Run {
     daemon: serde_json::Value,
 }
 
+/// A run with a fault schedule, repeated (at most [`RUN_ATTEMPTS`] times) while the machine's own
+/// stalls made the daemon miss [`HELD_MISSES`] pose deadlines or more: misses no stall explains
+/// never cause a repeat, and the checks judge the last attempt whatever it shows.
 fn run_with(name: &str, faults: &str, seconds: f64, daemon_args: &[&str]) -> Run {
+    let mut attempt = 1;
+    loop {
+        let run = run_once(name, faults, seconds, daemon_args);
+        let held = held_misses(&run._h.dir, &run.b, &run.rec.stalls);
+        if held < HELD_MISSES || attempt == RUN_ATTEMPTS {
+            return run;
+        }
+        println!("{name}: the machine's stalls made the daemon miss {held} pose deadlines: run again");
+        attempt += 1;
+    }
+}
+
+fn run_once(name: &str, faults: &str, seconds: f64, daemon_args: &[&str]) -> Run {
     let h = Harness::new(name);
     let path = h.scenario_with(faults);
     let s = Scenario::load(&path).unwrap();
@@ -38,6 +54,8 @@ fn run_with(name: &str, faults: &str, seconds: f64, daemon_args: &[&str]) -> Run
     std::thread::sleep(Duration::from_secs_f64(seconds));
     let rec = rec.finish();
     let statuses = sys.stop();
+    // Beside the processes' reports, for a run directory kept by a failure.
+    rec.stalls.write(&h.dir.join("stalls.json")).expect("writing the stall report");
     assert!(
         statuses.iter().all(|s| s.success()),
         "{name}: a process failed {statuses:?}\n{}",
@@ -311,11 +329,6 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
     let mut windows_ns = Vec::new();
     for w in touched_windows(&under, name) {
         let delayed = w.first().unwrap();
-        let cmd = under
-            .cmds
-            .iter()
-            .find(|c| c.pose_frame == delayed.frame && c.pose_capture_time_ns == delayed.capture_ns)
-            .expect("the delayed pose was never answered");
         let previous = under
             .cmds
             .iter()
@@ -324,6 +337,19 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
             .max()
             .unwrap();
         let deadline = previous + under.b.pose_deadline_ns;
+        let Some(cmd) = under
+            .cmds
+            .iter()
+            .find(|c| c.pose_frame == delayed.frame && c.pose_capture_time_ns == delayed.capture_ns)
+        else {
+            // Never taken: a newer pose superseded it, which only a daemon held past the
+            // deadline does; that miss is left out of `windows_ns`, so a stall must explain it.
+            assert!(
+                misses.iter().any(|m| m.since_ns == previous),
+                "{name}: the delayed pose was never answered, and no deadline was missed"
+            );
+            continue;
+        };
         let missed = misses.iter().any(|m| m.since_ns < cmd.pose_receive_time_ns && m.detected_ns > previous);
         // The deadline is checked a few us before the pose's receive time is taken.
         if cmd.pose_receive_time_ns <= deadline {
@@ -420,14 +446,33 @@ fn feedback_fault(name: &str, kind: &str) {
         let stale_stop = run
             .cmds
             .iter()
-            .find(|c| c.publish_time_ns > fresh && c.stop_reason == StopReason::FeedbackStale as u8)
-            .expect("no feedback-stale STOP");
-        // Inside the window, unless a machine stall held the daemon past its end.
-        let held = run.rec.stalls.overlap_ns(fresh, stale_stop.publish_time_ns);
-        assert!(
-            stale_stop.publish_time_ns < end + held,
-            "{name}: the feedback-stale STOP came after the fault"
-        );
+            .find(|c| c.publish_time_ns > fresh && c.stop_reason == StopReason::FeedbackStale as u8);
+        if let Some(stale_stop) = stale_stop {
+            // Inside the window, unless a machine stall held the daemon past its end.
+            let held = run.rec.stalls.overlap_ns(fresh, stale_stop.publish_time_ns);
+            assert!(
+                stale_stop.publish_time_ns < end + held,
+                "{name}: the feedback-stale STOP came after the fault"
+            );
+        } else {
+            // A pose deadline missed first stopped the robot, and a STOP keeps its first cause
+            // (daemon `enter_stop`): only a stall of the machine may have held the daemon so.
+            let misses = read_misses(&run._h.dir).unwrap();
+            let timed_out = run.cmds.iter().any(|c| {
+                c.publish_time_ns > fresh
+                    && c.publish_time_ns < end
+                    && c.stop_reason == StopReason::PoseTimeout as u8
+            });
+            assert!(
+                timed_out
+                    && misses.iter().any(|m| {
+                        m.since_ns < end
+                            && m.detected_ns > fresh
+                            && run.rec.stalls.explains_gap(m.since_ns, m.detected_ns, run.b.frame_ns)
+                    }),
+                "{name}: no feedback-stale STOP"
+            );
+        }
         let reaction =
             check_reaction(name, fresh, stop.publish_time_ns, run.b.feedback_stop_ns(), &run.rec.stalls);
         reactions.push(reaction);
