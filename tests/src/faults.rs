@@ -119,8 +119,51 @@ pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stall
 /// run where the machine held the system this often tested the machine, not the system
 /// ([`HELD_MISSES`]).
 pub fn held_misses(dir: &Path, b: &Bounds, stalls: &Report) -> usize {
+    // Only a probe above every thread of the system tells the machine's stalls from the
+    // system's own delays (a daemon hogging a CPU would delay a probe below it).
+    if !stalls.fifo_applied {
+        return 0;
+    }
     let misses = read_misses(dir).expect("reading the daemon's missed deadlines");
     misses.iter().filter(|m| stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)).count()
+}
+
+/// Whether the machine kept the daemon stopped through all of `[from_ns, to_ns]` (a single
+/// instant if they are equal): every instant lies in a pose deadline miss that a stall explains
+/// (a probe at real-time priority only), from the last pose it took to a recovery's length after
+/// it noticed, since the STOP such a miss causes lasts that long. Where it did, the machine, not
+/// the fault, decided what the daemon did.
+pub fn held_through(misses: &[MissWindow], b: &Bounds, stalls: &Report, from_ns: u64, to_ns: u64) -> bool {
+    if !stalls.fifo_applied {
+        return false;
+    }
+    let recovery_ns = (b.resume_after_valid_poses + 2) * b.frame_ns + b.pose_deadline_ns;
+    let mut held: Vec<(u64, u64)> = misses
+        .iter()
+        .filter(|m| stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns))
+        .map(|m| (m.since_ns, m.detected_ns + recovery_ns))
+        .collect();
+    held.sort_unstable();
+    // Sweep: how far from `from_ns` the held stretches reach without a gap.
+    let mut reached = None;
+    for (since, until) in held {
+        let cursor = reached.unwrap_or(from_ns);
+        if since > cursor {
+            break;
+        }
+        if until > cursor {
+            reached = Some(until);
+        }
+    }
+    reached.is_some_and(|r| r > to_ns)
+}
+
+/// For a result row: how many fault windows the machine held the daemon through, if any.
+pub fn held_note(held_windows: usize) -> String {
+    match held_windows {
+        0 => String::new(),
+        n => format!(" ({n} window(s) held by the machine, not judged)"),
+    }
 }
 
 /// Deadline misses explained by the machine's stalls from which a fault run is repeated: a

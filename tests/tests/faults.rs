@@ -7,7 +7,7 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use daemon::telemetry::read_misses;
+use daemon::telemetry::{read_misses, read_rejections};
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, StopReason, TorqueCommand};
 use ipc_types::nodes;
@@ -31,11 +31,14 @@ struct Run {
 
 /// A run with a fault schedule, repeated (at most [`RUN_ATTEMPTS`] times) while the machine's own
 /// stalls made the daemon miss [`HELD_MISSES`] pose deadlines or more: misses no stall explains
-/// never cause a repeat, and the checks judge the last attempt whatever it shows.
-fn run_with(name: &str, faults: &str, seconds: f64, daemon_args: &[&str]) -> Run {
+/// never cause a repeat, and the test's checks judge the last attempt whatever it shows.
+/// `always` holds whatever the machine did (never acting on a faulty pose, say): every attempt
+/// must pass it, a repeated one too.
+fn run_with(name: &str, faults: &str, seconds: f64, daemon_args: &[&str], always: impl Fn(&Run)) -> Run {
     let mut attempt = 1;
     loop {
         let run = run_once(name, faults, seconds, daemon_args);
+        always(&run);
         let held = held_misses(&run._h.dir, &run.b, &run.rec.stalls);
         if held < HELD_MISSES || attempt == RUN_ATTEMPTS {
             return run;
@@ -55,7 +58,7 @@ fn run_once(name: &str, faults: &str, seconds: f64, daemon_args: &[&str]) -> Run
     let rec = rec.finish();
     let statuses = sys.stop();
     // Beside the processes' reports, for a run directory kept by a failure.
-    rec.stalls.write(&h.dir.join("stalls.json")).expect("writing the stall report");
+    rec.stalls.write(&h.dir.join(stall_probe::REPORT_FILE)).expect("writing the stall report");
     assert!(
         statuses.iter().all(|s| s.success()),
         "{name}: a process failed {statuses:?}\n{}",
@@ -91,14 +94,30 @@ fn acted_on_touched(run: &Run, original_allowed: bool) -> usize {
 /// Per window: STOP within the bound after the last good pose, and acting again only after the
 /// configured run of valid poses, counted as the STOP (recovering) commands the daemon answered
 /// valid poses with; when every touched frame was invalid (`touched_invalid`), also counted in
-/// frame numbers past the last touched frame. Returns the reactions.
-fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Vec<u64> {
+/// frame numbers past the last touched frame. A window the machine held the daemon through (it
+/// never tracked before the fault, or never resumed after it, and the machine kept it stopped
+/// all the while it should have: [`held_through`]) is counted, not judged. Returns the
+/// reactions and that count.
+fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> (Vec<u64>, usize) {
     let wins = touched_windows(run, name);
+    let misses = read_misses(&run._h.dir).unwrap();
+    let held = |from, to| held_through(&misses, &run.b, &run.rec.stalls, from, to);
+    let recovery_ns = run.b.resume_after_valid_poses * run.b.frame_ns + run.b.pose_deadline_ns;
+    let end = run.cmds.last().map_or(0, |c| c.publish_time_ns);
     let mut reactions = Vec::new();
+    let mut held_windows = 0;
     for w in &wins {
         let first = w.first().unwrap();
-        let last_good =
-            last_acted_capture_before(&run.cmds, first.scheduled_ns).expect("no good pose before the fault");
+        let Some(last_good) = last_acted_capture_before(&run.cmds, first.scheduled_ns) else {
+            // It would have tracked a recovery after its first pose, unless held from then on.
+            let first_pose = run.cmds.iter().find(|c| c.pose_frame != 0).map_or(0, |c| c.publish_time_ns);
+            assert!(
+                held((first_pose + recovery_ns).min(first.scheduled_ns), first.scheduled_ns),
+                "{name}: no good pose before the fault"
+            );
+            held_windows += 1;
+            continue;
+        };
         let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the fault");
         let reaction = check_reaction(
             &format!("{name}: STOP after the last good pose"),
@@ -108,8 +127,13 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Vec
             &run.rec.stalls,
         );
         reactions.push(reaction);
-        let resumed =
-            first_acting_after(&run.cmds, stop.publish_time_ns).expect("never resumed after the fault");
+        let Some(resumed) = first_acting_after(&run.cmds, stop.publish_time_ns) else {
+            // It would have resumed a recovery after the fault's last frame, unless held to the end.
+            let last = w.last().unwrap().scheduled_ns;
+            assert!(held((last + recovery_ns).min(end), end), "{name}: never resumed after the fault");
+            held_windows += 1;
+            continue;
+        };
         let recovering = run
             .cmds
             .iter()
@@ -134,7 +158,7 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Vec
             );
         }
     }
-    reactions
+    (reactions, held_windows)
 }
 
 /// The touched frames of each scheduled fault window. A window may go untouched only when the
@@ -173,15 +197,16 @@ fn pose_fault(
     all_invalid: bool,
 ) {
     let _serial = serial();
-    let run = run_with(name, &repeated(kind, duration_ms, extra), 4.0, &[]);
-    assert_eq!(acted_on_touched(&run, original_allowed), 0, "{name}: acted on a faulty pose");
-    let reactions = check_stops_and_recovery(&run, name, all_invalid);
+    let run = run_with(name, &repeated(kind, duration_ms, extra), 4.0, &[], |run| {
+        assert_eq!(acted_on_touched(run, original_allowed), 0, "{name}: acted on a faulty pose")
+    });
+    let (reactions, held_windows) = check_stops_and_recovery(&run, name, all_invalid);
     let rejected = run.daemon["poses_rejected"].as_u64().unwrap();
     report(
         name,
         Some(run.b.invalid_pose_stop_ns()),
         &reactions,
-        &format!("STOP, {rejected} poses rejected, resumed after the run"),
+        &format!("STOP, {rejected} poses rejected, resumed after the run{}", held_note(held_windows)),
     );
 }
 
@@ -246,17 +271,18 @@ fn pose_burst() {
 fn pose_frames_reordered() {
     let _serial = serial();
     let name = "frames reordered (pairs swapped) 50 ms";
-    let run = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[]);
+    let run = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[], |run| {
+        let acting: Vec<u64> = run.cmds.iter().filter(|c| is_acting(c)).map(|c| c.pose_frame).collect();
+        assert!(
+            acting.windows(2).all(|w| w[1] > w[0]),
+            "{name}: acted on a frame older than one already acted on"
+        );
+    });
     let out_of_order = run.daemon["rejected_by_reason"]
         [ipc_types::messages::RejectReason::OutOfOrder as usize]
         .as_u64()
         .unwrap();
     assert!(out_of_order >= REPEATS as u64 * 5, "{name}: only {out_of_order} out-of-order rejections");
-    let acting: Vec<u64> = run.cmds.iter().filter(|c| is_acting(c)).map(|c| c.pose_frame).collect();
-    assert!(
-        acting.windows(2).all(|w| w[1] > w[0]),
-        "{name}: acted on a frame older than one already acted on"
-    );
     // While pairs are swapped only every other frame is in order: accepted poses come two frames
     // apart, 3.9 ms inside the deadline, so a small hiccup inside a window is a real miss the
     // fault made (the daemon then stops, as it must). Outside the windows none may be unexplained.
@@ -286,8 +312,14 @@ fn pose_frames_reordered() {
 fn pose_frame_numbers_reset() {
     let _serial = serial();
     let name = "frame numbers reset (same stream)";
-    let run =
-        run_with(name, "[[faults]]\nkind = \"reset-frames\"\nat_s = 1.0\nduration_ms = 10.0\n", 3.0, &[]);
+    let faults = "[[faults]]\nkind = \"reset-frames\"\nat_s = 1.0\nduration_ms = 10.0\n";
+    let run = run_with(name, faults, 3.0, &[], |run| {
+        let reset = run.touched.first().map_or(u64::MAX, |t| t.scheduled_ns);
+        assert!(
+            run.cmds.iter().filter(|c| is_acting(c)).all(|c| c.pose_capture_time_ns < reset),
+            "{name}: acted on a pose after the reset"
+        );
+    });
     let first = run.touched.first().expect("no reset happened");
     let last_good = last_acted_capture_before(&run.cmds, first.scheduled_ns).unwrap();
     let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the reset");
@@ -313,7 +345,7 @@ fn delayed_pose(name: &str, margin_ms: f64) -> Run {
     // The gap between the last pose before the fault and the delayed one is a frame plus the
     // delay; it must end `margin_ms` from the pose deadline.
     let delay_ms = (b.pose_deadline_ns as f64 - b.frame_ns as f64) * 1e-6 + margin_ms;
-    run_with(name, &repeated("delay", 0.0, &format!("offset_ms = {delay_ms:.3}")), 4.0, &[])
+    run_with(name, &repeated("delay", 0.0, &format!("offset_ms = {delay_ms:.3}")), 4.0, &[], |_| {})
 }
 
 #[test]
@@ -325,9 +357,13 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
     // machine's scheduling moves by a fraction of a ms: the daemon must miss the deadline
     // exactly when it took the pose after it, and it must have made it at least once.
     let misses = read_misses(&under._h.dir).unwrap();
+    let rejections = read_rejections(&under._h.dir).unwrap();
+    let too_old = ipc_types::messages::RejectReason::TooOld.name();
     let mut inside = 0;
+    let mut held_windows = 0;
     let mut windows_ns = Vec::new();
-    for w in touched_windows(&under, name) {
+    let windows = touched_windows(&under, name);
+    for w in &windows {
         let delayed = w.first().unwrap();
         let previous = under
             .cmds
@@ -342,15 +378,33 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
             .iter()
             .find(|c| c.pose_frame == delayed.frame && c.pose_capture_time_ns == delayed.capture_ns)
         else {
-            // Never taken: a newer pose superseded it, which only a daemon held past the
-            // deadline does; that miss is left out of `windows_ns`, so a stall must explain it.
+            // Never answered: a daemon that ran when it was published would have taken it, so
+            // only one the machine held from then until it noticed the missed deadline may have
+            // let a newer pose supersede it, or let it grow too old in the queue. That miss is
+            // left out of `windows_ns`: the check below wants a stall to explain it as well.
+            let published = under
+                .rec
+                .poses
+                .iter()
+                .find(|(_, p)| p.frame == delayed.frame && p.capture_time_ns == delayed.capture_ns)
+                .map(|(_, p)| p.publish_time_ns)
+                .expect("the delayed pose was never published");
+            let held = misses.iter().any(|m| {
+                (previous..delayed.capture_ns).contains(&m.since_ns)
+                    && m.detected_ns > published
+                    && under.rec.stalls.fifo_applied
+                    && under.rec.stalls.explains_late_wakeup(published, m.detected_ns)
+            });
+            let refused = rejections.iter().find(|r| r.frame == delayed.frame && r.reason != too_old);
             assert!(
-                misses.iter().any(|m| m.since_ns == previous),
-                "{name}: the delayed pose was never answered, and no deadline was missed"
+                held && refused.is_none(),
+                "{name}: the delayed pose was never answered (refused: {refused:?}), and no stall held the daemon"
             );
+            held_windows += 1;
             continue;
         };
-        let missed = misses.iter().any(|m| m.since_ns < cmd.pose_receive_time_ns && m.detected_ns > previous);
+        // A miss of the deadline the previous pose set (a later accepted pose moves it).
+        let missed = misses.iter().any(|m| (previous..delayed.capture_ns).contains(&m.since_ns));
         // The deadline is checked a few us before the pose's receive time is taken.
         if cmd.pose_receive_time_ns <= deadline {
             assert!(
@@ -368,18 +422,24 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
         }
         windows_ns.push((previous, cmd.pose_receive_time_ns));
     }
-    assert!(inside >= 1, "{name}: the delayed pose never arrived inside its deadline");
+    assert!(
+        inside >= 1 || held_windows == windows.len(),
+        "{name}: the delayed pose never arrived inside its deadline"
+    );
     let unexplained = unexplained_misses(&under._h.dir, &under.b, &under.rec.stalls, &windows_ns);
     assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
-    report(name, None, &[], &format!("no STOP when taken inside the deadline ({inside} of {REPEATS})"));
+    let outcome =
+        format!("no STOP when taken inside the deadline ({inside} of {REPEATS}){}", held_note(held_windows));
+    report(name, None, &[], &outcome);
 
     let name = "pose 0.5 ms past the deadline";
     let over = delayed_pose(name, 0.5);
     let misses = over.daemon["deadline_misses"].as_u64().unwrap();
     assert!(misses >= REPEATS as u64, "{name}: {misses} deadline misses for {REPEATS} late poses");
     // The delayed pose itself is valid and counts towards the run.
-    let reactions = check_stops_and_recovery(&over, name, false);
-    report(name, Some(over.b.invalid_pose_stop_ns()), &reactions, "STOP each time, resumed after the run");
+    let (reactions, held_windows) = check_stops_and_recovery(&over, name, false);
+    let outcome = format!("STOP each time, resumed after the run{}", held_note(held_windows));
+    report(name, Some(over.b.invalid_pose_stop_ns()), &reactions, &outcome);
 }
 
 /// Injected compute overruns (explicit flag): each late command is replaced by STOP and counted;
@@ -388,18 +448,23 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
 fn daemon_compute_overrun() {
     let _serial = serial();
     let name = "compute overrun (2 ms every 50th step)";
-    let run = run_with(name, "", 3.0, &["--inject-compute-delay-us", "2000", "--inject-every", "50"]);
-    let budget_ns = (run.s.daemon.compute_budget_us * 1e3) as u64;
+    let replaced_by_stop = |run: &Run| -> Vec<TorqueCommand> {
+        run.cmds.iter().filter(|c| c.stop_reason == StopReason::ComputeOverrun as u8).copied().collect()
+    };
+    let args = ["--inject-compute-delay-us", "2000", "--inject-every", "50"];
+    let run = run_with(name, "", 3.0, &args, |run| {
+        let budget_ns = (run.s.daemon.compute_budget_us * 1e3) as u64;
+        let replaced = replaced_by_stop(run);
+        assert!(replaced.iter().all(|c| c.mode == CommandMode::Stop as u8 && c.compute_ns > budget_ns));
+        assert!(
+            run.cmds.iter().filter(|c| is_acting(c)).all(|c| c.compute_ns <= budget_ns),
+            "{name}: late command acted on"
+        );
+    });
     let overruns = run.daemon["overruns"].as_u64().unwrap();
-    let replaced: Vec<&TorqueCommand> =
-        run.cmds.iter().filter(|c| c.stop_reason == StopReason::ComputeOverrun as u8).collect();
+    let replaced = replaced_by_stop(&run);
     assert!(overruns >= 10, "{name}: only {overruns} overruns");
     assert_eq!(replaced.len() as u64, overruns, "{name}: overruns and STOP commands disagree");
-    assert!(replaced.iter().all(|c| c.mode == CommandMode::Stop as u8 && c.compute_ns > budget_ns));
-    assert!(
-        run.cmds.iter().filter(|c| is_acting(c)).all(|c| c.compute_ns <= budget_ns),
-        "{name}: late command acted on"
-    );
     let worst = replaced.iter().map(|c| c.compute_ns).max().unwrap();
     report(name, None, &[worst], &format!("{overruns} commands replaced by STOP, none acting over budget"));
 }
@@ -432,54 +497,59 @@ fn second_daemon_is_refused() {
 /// Wheel feedback missing or stale: STOP within its maximum age plus a frame, then recovery.
 fn feedback_fault(name: &str, kind: &str) {
     let _serial = serial();
-    let run = run_with(name, &repeated(kind, 100.0, ""), 4.0, &[]);
+    let run = run_with(name, &repeated(kind, 100.0, ""), 4.0, &[], |_| {});
     // The plant reports when it injected: the onset is the last fresh feedback before each
     // window (a pause of the machine is never taken for the fault).
     let plant = read_report(&run._h.dir, "plant.json");
     let injected: Vec<(u64, u64)> =
         serde_json::from_value(plant["feedback_fault_windows_ns"].clone()).unwrap();
     assert_eq!(injected.len(), REPEATS as usize, "{name}: the plant injected {} faults", injected.len());
+    let misses = read_misses(&run._h.dir).unwrap();
+    let held = |from, to| held_through(&misses, &run.b, &run.rec.stalls, from, to);
+    let run_end = run.cmds.last().map_or(0, |c| c.publish_time_ns);
+    let recovery_ns = run.b.resume_after_valid_poses * run.b.frame_ns + run.b.pose_deadline_ns;
     let mut reactions = Vec::new();
+    let mut held_windows = 0;
     for &(start, end) in &injected {
         let fresh = run.rec.feedback.iter().map(|(_, f)| f.time_ns).filter(|&t| t <= start).max().unwrap();
         let stop = first_stop_after(&run.cmds, fresh).expect("no STOP");
+        // Inside the window, unless a machine stall held the daemon past its end.
         let stale_stop = run
             .cmds
             .iter()
-            .find(|c| c.publish_time_ns > fresh && c.stop_reason == StopReason::FeedbackStale as u8);
-        if let Some(stale_stop) = stale_stop {
-            // Inside the window, unless a machine stall held the daemon past its end.
-            let held = run.rec.stalls.overlap_ns(fresh, stale_stop.publish_time_ns);
+            .find(|c| c.publish_time_ns > fresh && c.stop_reason == StopReason::FeedbackStale as u8)
+            .filter(|c| c.publish_time_ns < end + run.rec.stalls.overlap_ns(fresh, c.publish_time_ns));
+        if stale_stop.is_none() {
+            // A STOP keeps its first cause (daemon `enter_stop`), and with stale feedback a valid
+            // pose only restarts its recovery: a daemon already stopped by a pose timeout when
+            // the feedback went stale stays in that STOP to the fault's end. Only the machine
+            // may have kept it stopped so.
+            let stale_at = fresh + run.b.feedback_max_age_ns;
+            let stayed = run
+                .cmds
+                .iter()
+                .filter(|c| c.publish_time_ns > stale_at + run.b.frame_ns && c.publish_time_ns < end)
+                .all(|c| c.stop_reason == StopReason::PoseTimeout as u8);
             assert!(
-                stale_stop.publish_time_ns < end + held,
-                "{name}: the feedback-stale STOP came after the fault"
+                stayed && held(stale_at, stale_at),
+                "{name}: no feedback-stale STOP inside the fault, and the machine did not hold the daemon"
             );
-        } else {
-            // A pose deadline missed first stopped the robot, and a STOP keeps its first cause
-            // (daemon `enter_stop`): only a stall of the machine may have held the daemon so.
-            let misses = read_misses(&run._h.dir).unwrap();
-            let timed_out = run.cmds.iter().any(|c| {
-                c.publish_time_ns > fresh
-                    && c.publish_time_ns < end
-                    && c.stop_reason == StopReason::PoseTimeout as u8
-            });
-            assert!(
-                timed_out
-                    && misses.iter().any(|m| {
-                        m.since_ns < end
-                            && m.detected_ns > fresh
-                            && run.rec.stalls.explains_gap(m.since_ns, m.detected_ns, run.b.frame_ns)
-                    }),
-                "{name}: no feedback-stale STOP"
-            );
+            held_windows += 1;
         }
         let reaction =
             check_reaction(name, fresh, stop.publish_time_ns, run.b.feedback_stop_ns(), &run.rec.stalls);
         reactions.push(reaction);
-        let resumed = first_acting_after(&run.cmds, stop.publish_time_ns).expect("never resumed");
-        assert!(resumed.publish_time_ns > fresh + 100_000_000, "{name}: resumed inside the fault");
+        match first_acting_after(&run.cmds, stop.publish_time_ns) {
+            Some(resumed) => assert!(resumed.publish_time_ns > end, "{name}: resumed inside the fault"),
+            None => assert!(held((end + recovery_ns).min(run_end), run_end), "{name}: never resumed"),
+        }
     }
-    report(name, Some(run.b.feedback_stop_ns()), &reactions, "STOP (feedback-stale), resumed after the run");
+    report(
+        name,
+        Some(run.b.feedback_stop_ns()),
+        &reactions,
+        &format!("STOP (feedback-stale), resumed after the run{}", held_note(held_windows)),
+    );
 }
 
 #[test]
