@@ -54,6 +54,12 @@ impl Bounds {
         }
     }
 
+    /// How long a STOP lasts after its cause ends, at most: the run of valid poses that ends it
+    /// (and two frames of jitter), after the pose deadline that noticed it.
+    pub fn recovery_ns(&self) -> u64 {
+        (self.resume_after_valid_poses + 2) * self.frame_ns + self.pose_deadline_ns
+    }
+
     /// Invalid or missing poses: the pose deadline or the run of rejections, whichever ends
     /// first, plus one frame, after the last good pose's capture.
     pub fn invalid_pose_stop_ns(&self) -> u64 {
@@ -137,7 +143,7 @@ pub fn held_through(misses: &[MissWindow], b: &Bounds, stalls: &Report, from_ns:
     if !stalls.fifo_applied {
         return false;
     }
-    let recovery_ns = (b.resume_after_valid_poses + 2) * b.frame_ns + b.pose_deadline_ns;
+    let recovery_ns = b.recovery_ns();
     let mut held: Vec<(u64, u64)> = misses
         .iter()
         .filter(|m| stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns))
@@ -158,6 +164,20 @@ pub fn held_through(misses: &[MissWindow], b: &Bounds, stalls: &Report, from_ns:
     reached.is_some_and(|r| r > to_ns)
 }
 
+/// Whether the machine kept a daemon that never acted before `until_ns` from doing so: it could
+/// act a recovery after its first pose, and the machine held it from then on ([`held_through`]).
+pub fn held_before(
+    cmds: &[TorqueCommand],
+    misses: &[MissWindow],
+    b: &Bounds,
+    stalls: &Report,
+    until_ns: u64,
+) -> bool {
+    let first_pose = cmds.iter().find(|c| c.pose_frame != 0).map_or(0, |c| c.publish_time_ns);
+    let from = first_pose + b.recovery_ns();
+    from >= until_ns || held_through(misses, b, stalls, from, until_ns)
+}
+
 /// For a result row: how many fault windows the machine held the daemon through, if any.
 pub fn held_note(held_windows: usize) -> String {
     match held_windows {
@@ -171,7 +191,8 @@ pub fn held_note(held_windows: usize) -> String {
 /// CI) kept it from ever tracking, so a fault had nothing to interrupt.
 pub const HELD_MISSES: usize = 10;
 
-/// Attempts at a fault run before its checks judge the last one, whatever the machine did.
+/// Attempts at a fault run: the last is judged whatever the machine did, and fails if the
+/// machine held the daemon through every fault window of it.
 pub const RUN_ATTEMPTS: usize = 3;
 
 /// The deadlines the daemon in `dir` missed that no stall of the machine explains, outside the

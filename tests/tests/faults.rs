@@ -30,22 +30,36 @@ struct Run {
 }
 
 /// A run with a fault schedule, repeated (at most [`RUN_ATTEMPTS`] times) while the machine's own
-/// stalls made the daemon miss [`HELD_MISSES`] pose deadlines or more: misses no stall explains
-/// never cause a repeat, and the test's checks judge the last attempt whatever it shows.
-/// `always` holds whatever the machine did (never acting on a faulty pose, say): every attempt
-/// must pass it, a repeated one too.
-fn run_with(name: &str, faults: &str, seconds: f64, daemon_args: &[&str], always: impl Fn(&Run)) -> Run {
-    let mut attempt = 1;
-    loop {
+/// stalls made the daemon miss [`HELD_MISSES`] pose deadlines or more (misses no stall explains
+/// never cause a repeat), or while it held the daemon through every fault window (`judge`
+/// returns None). `always` holds whatever the machine did (never acting on a faulty pose, say):
+/// every attempt must pass it, a repeated one too. `judge` is the test's own checks, with what
+/// they measured; the last attempt is judged whatever it shows.
+fn run_with<R>(
+    name: &str,
+    faults: &str,
+    seconds: f64,
+    daemon_args: &[&str],
+    always: impl Fn(&Run),
+    judge: impl Fn(&Run) -> Option<R>,
+) -> (Run, R) {
+    for attempt in 1..=RUN_ATTEMPTS {
         let run = run_once(name, faults, seconds, daemon_args);
         always(&run);
+        let last = attempt == RUN_ATTEMPTS;
         let held = held_misses(&run._h.dir, &run.b, &run.rec.stalls);
-        if held < HELD_MISSES || attempt == RUN_ATTEMPTS {
-            return run;
+        if held >= HELD_MISSES && !last {
+            println!("{name}: the machine's stalls made the daemon miss {held} pose deadlines: run again");
+            continue;
         }
-        println!("{name}: the machine's stalls made the daemon miss {held} pose deadlines: run again");
-        attempt += 1;
+        match judge(&run) {
+            Some(measured) => return (run, measured),
+            None => println!("{name}: the machine held the daemon through every fault window"),
+        }
     }
+    panic!(
+        "{name}: in {RUN_ATTEMPTS} attempts the machine held the daemon through every fault window: inconclusive"
+    )
 }
 
 fn run_once(name: &str, faults: &str, seconds: f64, daemon_args: &[&str]) -> Run {
@@ -97,24 +111,20 @@ fn acted_on_touched(run: &Run, original_allowed: bool) -> usize {
 /// frame numbers past the last touched frame. A window the machine held the daemon through (it
 /// never tracked before the fault, or never resumed after it, and the machine kept it stopped
 /// all the while it should have: [`held_through`]) is counted, not judged. Returns the
-/// reactions and that count.
-fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> (Vec<u64>, usize) {
+/// reactions and that count, or None if the machine held every window.
+fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Option<(Vec<u64>, usize)> {
     let wins = touched_windows(run, name);
     let misses = read_misses(&run._h.dir).unwrap();
     let held = |from, to| held_through(&misses, &run.b, &run.rec.stalls, from, to);
-    let recovery_ns = run.b.resume_after_valid_poses * run.b.frame_ns + run.b.pose_deadline_ns;
+    let recovery_ns = run.b.recovery_ns();
     let end = run.cmds.last().map_or(0, |c| c.publish_time_ns);
     let mut reactions = Vec::new();
     let mut held_windows = 0;
     for w in &wins {
         let first = w.first().unwrap();
         let Some(last_good) = last_acted_capture_before(&run.cmds, first.scheduled_ns) else {
-            // It would have tracked a recovery after its first pose, unless held from then on.
-            let first_pose = run.cmds.iter().find(|c| c.pose_frame != 0).map_or(0, |c| c.publish_time_ns);
-            assert!(
-                held((first_pose + recovery_ns).min(first.scheduled_ns), first.scheduled_ns),
-                "{name}: no good pose before the fault"
-            );
+            let held = held_before(&run.cmds, &misses, &run.b, &run.rec.stalls, first.scheduled_ns);
+            assert!(held, "{name}: no good pose before the fault");
             held_windows += 1;
             continue;
         };
@@ -158,7 +168,7 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> (Ve
             );
         }
     }
-    (reactions, held_windows)
+    (held_windows < wins.len()).then_some((reactions, held_windows))
 }
 
 /// The touched frames of each scheduled fault window. A window may go untouched only when the
@@ -197,10 +207,14 @@ fn pose_fault(
     all_invalid: bool,
 ) {
     let _serial = serial();
-    let run = run_with(name, &repeated(kind, duration_ms, extra), 4.0, &[], |run| {
-        assert_eq!(acted_on_touched(run, original_allowed), 0, "{name}: acted on a faulty pose")
-    });
-    let (reactions, held_windows) = check_stops_and_recovery(&run, name, all_invalid);
+    let (run, (reactions, held_windows)) = run_with(
+        name,
+        &repeated(kind, duration_ms, extra),
+        4.0,
+        &[],
+        |run| assert_eq!(acted_on_touched(run, original_allowed), 0, "{name}: acted on a faulty pose"),
+        |run| check_stops_and_recovery(run, name, all_invalid),
+    );
     let rejected = run.daemon["poses_rejected"].as_u64().unwrap();
     report(
         name,
@@ -271,30 +285,31 @@ fn pose_burst() {
 fn pose_frames_reordered() {
     let _serial = serial();
     let name = "frames reordered (pairs swapped) 50 ms";
-    let run = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[], |run| {
+    // While pairs are swapped only every other frame is in order: accepted poses come two frames
+    // apart, 3.9 ms inside the deadline, so a small hiccup inside a window is a real miss the
+    // fault made (the daemon then stops, as it must). Outside the windows none may be unexplained.
+    let always = |run: &Run| {
         let acting: Vec<u64> = run.cmds.iter().filter(|c| is_acting(c)).map(|c| c.pose_frame).collect();
         assert!(
             acting.windows(2).all(|w| w[1] > w[0]),
             "{name}: acted on a frame older than one already acted on"
         );
-    });
+        let mocap = read_report(&run._h.dir, "mocap.json");
+        let windows: Vec<(u64, u64)> =
+            serde_json::from_value::<Vec<(u64, u64)>>(mocap["fault_windows_ns"].clone())
+                .unwrap()
+                .into_iter()
+                .map(|(a, z)| (a, z + run.b.pose_deadline_ns))
+                .collect();
+        let unexplained = unexplained_misses(&run._h.dir, &run.b, &run.rec.stalls, &windows);
+        assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
+    };
+    let (run, ()) = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[], always, |_| Some(()));
     let out_of_order = run.daemon["rejected_by_reason"]
         [ipc_types::messages::RejectReason::OutOfOrder as usize]
         .as_u64()
         .unwrap();
     assert!(out_of_order >= REPEATS as u64 * 5, "{name}: only {out_of_order} out-of-order rejections");
-    // While pairs are swapped only every other frame is in order: accepted poses come two frames
-    // apart, 3.9 ms inside the deadline, so a small hiccup inside a window is a real miss the
-    // fault made (the daemon then stops, as it must). Outside the windows none may be unexplained.
-    let mocap = read_report(&run._h.dir, "mocap.json");
-    let windows: Vec<(u64, u64)> =
-        serde_json::from_value::<Vec<(u64, u64)>>(mocap["fault_windows_ns"].clone())
-            .unwrap()
-            .into_iter()
-            .map(|(a, z)| (a, z + run.b.pose_deadline_ns))
-            .collect();
-    let unexplained = unexplained_misses(&run._h.dir, &run.b, &run.rec.stalls, &windows);
-    assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
     let inside = read_misses(&run._h.dir).unwrap().iter().map(|m| m.periods).sum::<u64>();
     report(
         name,
@@ -313,16 +328,23 @@ fn pose_frame_numbers_reset() {
     let _serial = serial();
     let name = "frame numbers reset (same stream)";
     let faults = "[[faults]]\nkind = \"reset-frames\"\nat_s = 1.0\nduration_ms = 10.0\n";
-    let run = run_with(name, faults, 3.0, &[], |run| {
+    let always = |run: &Run| {
         let reset = run.touched.first().map_or(u64::MAX, |t| t.scheduled_ns);
         assert!(
             run.cmds.iter().filter(|c| is_acting(c)).all(|c| c.pose_capture_time_ns < reset),
             "{name}: acted on a pose after the reset"
         );
+    };
+    let (run, (last_good, stop)) = run_with(name, faults, 3.0, &[], always, |run| {
+        let first = run.touched.first().expect("no reset happened");
+        let Some(last_good) = last_acted_capture_before(&run.cmds, first.scheduled_ns) else {
+            let misses = read_misses(&run._h.dir).unwrap();
+            let held = held_before(&run.cmds, &misses, &run.b, &run.rec.stalls, first.scheduled_ns);
+            assert!(held, "{name}: no good pose before the reset");
+            return None;
+        };
+        Some((last_good, first_stop_after(&run.cmds, last_good).expect("no STOP after the reset")))
     });
-    let first = run.touched.first().expect("no reset happened");
-    let last_good = last_acted_capture_before(&run.cmds, first.scheduled_ns).unwrap();
-    let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the reset");
     let reaction =
         check_reaction(name, last_good, stop.publish_time_ns, run.b.invalid_pose_stop_ns(), &run.rec.stalls);
     assert!(first_acting_after(&run.cmds, stop.publish_time_ns).is_none(), "{name}: acted after the reset");
@@ -339,105 +361,114 @@ fn pose_frame_numbers_reset() {
 }
 
 /// A pose late by a hair under the deadline: no STOP. By a hair over: STOP every time.
-fn delayed_pose(name: &str, margin_ms: f64) -> Run {
+fn delayed_pose<R>(name: &str, margin_ms: f64, judge: impl Fn(&Run) -> Option<R>) -> (Run, R) {
     let s = Scenario::load(workspace().join("scenarios/paper-experiment.toml")).unwrap();
     let b = Bounds::of(&s);
     // The gap between the last pose before the fault and the delayed one is a frame plus the
     // delay; it must end `margin_ms` from the pose deadline.
     let delay_ms = (b.pose_deadline_ns as f64 - b.frame_ns as f64) * 1e-6 + margin_ms;
-    run_with(name, &repeated("delay", 0.0, &format!("offset_ms = {delay_ms:.3}")), 4.0, &[], |_| {})
+    run_with(name, &repeated("delay", 0.0, &format!("offset_ms = {delay_ms:.3}")), 4.0, &[], |_| {}, judge)
 }
 
 #[test]
 fn pose_deadline_missed_by_a_hair_and_just_kept() {
     let _serial = serial();
     let name = "pose 0.5 ms inside the deadline";
-    let under = delayed_pose(name, -0.5);
-    // Whether the delayed pose made it depends on when the daemon actually took it, which the
-    // machine's scheduling moves by a fraction of a ms: the daemon must miss the deadline
-    // exactly when it took the pose after it, and it must have made it at least once.
-    let misses = read_misses(&under._h.dir).unwrap();
-    let rejections = read_rejections(&under._h.dir).unwrap();
-    let too_old = ipc_types::messages::RejectReason::TooOld.name();
-    let mut inside = 0;
-    let mut held_windows = 0;
-    let mut windows_ns = Vec::new();
-    let windows = touched_windows(&under, name);
-    for w in &windows {
-        let delayed = w.first().unwrap();
-        let previous = under
-            .cmds
-            .iter()
-            .filter(|c| c.pose_capture_time_ns < delayed.capture_ns && c.pose_frame != 0)
-            .map(|c| c.pose_capture_time_ns)
-            .max()
-            .unwrap();
-        let deadline = previous + under.b.pose_deadline_ns;
-        let Some(cmd) = under
-            .cmds
-            .iter()
-            .find(|c| c.pose_frame == delayed.frame && c.pose_capture_time_ns == delayed.capture_ns)
-        else {
-            // Never answered: a daemon that ran when it was published would have taken it, so
-            // only one the machine held from then until it noticed the missed deadline may have
-            // let a newer pose supersede it, or let it grow too old in the queue. That miss is
-            // left out of `windows_ns`: the check below wants a stall to explain it as well.
-            let published = under
-                .rec
-                .poses
+    let (_under, (inside, held_windows)) = delayed_pose(name, -0.5, |under| {
+        // Whether the delayed pose made it depends on when the daemon actually took it, which the
+        // machine's scheduling moves by a fraction of a ms: the daemon must miss the deadline
+        // exactly when it took the pose after it, and it must have made it at least once.
+        let misses = read_misses(&under._h.dir).unwrap();
+        let rejections = read_rejections(&under._h.dir).unwrap();
+        let too_old = ipc_types::messages::RejectReason::TooOld.name();
+        let mut inside = 0;
+        let mut held_windows = 0;
+        let mut windows_ns = Vec::new();
+        let windows = touched_windows(&under, name);
+        for w in &windows {
+            let delayed = w.first().unwrap();
+            let previous = under
+                .cmds
                 .iter()
-                .find(|(_, p)| p.frame == delayed.frame && p.capture_time_ns == delayed.capture_ns)
-                .map(|(_, p)| p.publish_time_ns)
-                .expect("the delayed pose was never published");
-            let held = misses.iter().any(|m| {
-                (previous..delayed.capture_ns).contains(&m.since_ns)
-                    && m.detected_ns > published
-                    && under.rec.stalls.fifo_applied
-                    && under.rec.stalls.explains_late_wakeup(published, m.detected_ns)
-            });
-            let refused = rejections.iter().find(|r| r.frame == delayed.frame && r.reason != too_old);
-            assert!(
-                held && refused.is_none(),
-                "{name}: the delayed pose was never answered (refused: {refused:?}), and no stall held the daemon"
-            );
-            held_windows += 1;
-            continue;
-        };
-        // A miss of the deadline the previous pose set (a later accepted pose moves it).
-        let missed = misses.iter().any(|m| (previous..delayed.capture_ns).contains(&m.since_ns));
-        // The deadline is checked a few us before the pose's receive time is taken.
-        if cmd.pose_receive_time_ns <= deadline {
-            assert!(
-                !missed,
-                "{name}: taken {} us before its deadline, yet missed",
-                (deadline - cmd.pose_receive_time_ns) / 1000
-            );
-            inside += 1;
-        } else if cmd.pose_receive_time_ns > deadline + 100_000 {
-            assert!(
-                missed,
-                "{name}: taken {} us after its deadline, no miss",
-                (cmd.pose_receive_time_ns - deadline) / 1000
-            );
+                .filter(|c| c.pose_capture_time_ns < delayed.capture_ns && c.pose_frame != 0)
+                .map(|c| c.pose_capture_time_ns)
+                .max()
+                .unwrap();
+            let deadline = previous + under.b.pose_deadline_ns;
+            let Some(cmd) = under
+                .cmds
+                .iter()
+                .find(|c| c.pose_frame == delayed.frame && c.pose_capture_time_ns == delayed.capture_ns)
+            else {
+                // Never answered: a newer pose superseded it (or it grew too old in the queue),
+                // which takes the daemon not running from its publication until the next pose
+                // was published: held by the machine, or woken once for both (a bridge
+                // catching up after a pause of its own). Either way a stall must cover it. A
+                // deadline this window missed must still be explained (left out of
+                // `windows_ns`).
+                let published = under
+                    .rec
+                    .poses
+                    .iter()
+                    .find(|(_, p)| p.frame == delayed.frame && p.capture_time_ns == delayed.capture_ns)
+                    .map(|(_, p)| p.publish_time_ns)
+                    .expect("the delayed pose was never published");
+                let next = under
+                    .rec
+                    .poses
+                    .iter()
+                    .map(|(_, p)| p.publish_time_ns)
+                    .filter(|&t| t > published)
+                    .min()
+                    .unwrap_or(u64::MAX);
+                let held =
+                    under.rec.stalls.fifo_applied && under.rec.stalls.explains_late_wakeup(published, next);
+                let refused = rejections.iter().find(|r| r.frame == delayed.frame && r.reason != too_old);
+                assert!(
+                    held && refused.is_none(),
+                    "{name}: the delayed pose was never answered (refused: {refused:?}), and no stall held the daemon"
+                );
+                held_windows += 1;
+                continue;
+            };
+            // A miss of the deadline the previous pose set (a later accepted pose moves it).
+            let missed = misses.iter().any(|m| (previous..delayed.capture_ns).contains(&m.since_ns));
+            // The deadline is checked a few us before the pose's receive time is taken.
+            if cmd.pose_receive_time_ns <= deadline {
+                assert!(
+                    !missed,
+                    "{name}: taken {} us before its deadline, yet missed",
+                    (deadline - cmd.pose_receive_time_ns) / 1000
+                );
+                inside += 1;
+            } else if cmd.pose_receive_time_ns > deadline + 100_000 {
+                assert!(
+                    missed,
+                    "{name}: taken {} us after its deadline, no miss",
+                    (cmd.pose_receive_time_ns - deadline) / 1000
+                );
+            }
+            windows_ns.push((previous, cmd.pose_receive_time_ns));
         }
-        windows_ns.push((previous, cmd.pose_receive_time_ns));
-    }
-    assert!(
-        inside >= 1 || held_windows == windows.len(),
-        "{name}: the delayed pose never arrived inside its deadline"
-    );
-    let unexplained = unexplained_misses(&under._h.dir, &under.b, &under.rec.stalls, &windows_ns);
-    assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
+        if held_windows == windows.len() {
+            return None;
+        }
+        assert!(inside >= 1, "{name}: the delayed pose never arrived inside its deadline");
+        let unexplained = unexplained_misses(&under._h.dir, &under.b, &under.rec.stalls, &windows_ns);
+        assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
+        Some((inside, held_windows))
+    });
     let outcome =
         format!("no STOP when taken inside the deadline ({inside} of {REPEATS}){}", held_note(held_windows));
     report(name, None, &[], &outcome);
 
     let name = "pose 0.5 ms past the deadline";
-    let over = delayed_pose(name, 0.5);
-    let misses = over.daemon["deadline_misses"].as_u64().unwrap();
-    assert!(misses >= REPEATS as u64, "{name}: {misses} deadline misses for {REPEATS} late poses");
-    // The delayed pose itself is valid and counts towards the run.
-    let (reactions, held_windows) = check_stops_and_recovery(&over, name, false);
+    let (over, (reactions, held_windows)) = delayed_pose(name, 0.5, |over| {
+        let misses = over.daemon["deadline_misses"].as_u64().unwrap();
+        assert!(misses >= REPEATS as u64, "{name}: {misses} deadline misses for {REPEATS} late poses");
+        // The delayed pose itself is valid and counts towards the run.
+        check_stops_and_recovery(over, name, false)
+    });
     let outcome = format!("STOP each time, resumed after the run{}", held_note(held_windows));
     report(name, Some(over.b.invalid_pose_stop_ns()), &reactions, &outcome);
 }
@@ -452,7 +483,7 @@ fn daemon_compute_overrun() {
         run.cmds.iter().filter(|c| c.stop_reason == StopReason::ComputeOverrun as u8).copied().collect()
     };
     let args = ["--inject-compute-delay-us", "2000", "--inject-every", "50"];
-    let run = run_with(name, "", 3.0, &args, |run| {
+    let always = |run: &Run| {
         let budget_ns = (run.s.daemon.compute_budget_us * 1e3) as u64;
         let replaced = replaced_by_stop(run);
         assert!(replaced.iter().all(|c| c.mode == CommandMode::Stop as u8 && c.compute_ns > budget_ns));
@@ -460,7 +491,8 @@ fn daemon_compute_overrun() {
             run.cmds.iter().filter(|c| is_acting(c)).all(|c| c.compute_ns <= budget_ns),
             "{name}: late command acted on"
         );
-    });
+    };
+    let (run, ()) = run_with(name, "", 3.0, &args, always, |_| Some(()));
     let overruns = run.daemon["overruns"].as_u64().unwrap();
     let replaced = replaced_by_stop(&run);
     assert!(overruns >= 10, "{name}: only {overruns} overruns");
@@ -497,22 +529,56 @@ fn second_daemon_is_refused() {
 /// Wheel feedback missing or stale: STOP within its maximum age plus a frame, then recovery.
 fn feedback_fault(name: &str, kind: &str) {
     let _serial = serial();
-    let run = run_with(name, &repeated(kind, 100.0, ""), 4.0, &[], |_| {});
-    // The plant reports when it injected: the onset is the last fresh feedback before each
-    // window (a pause of the machine is never taken for the fault).
+    // Never acting on a pose taken once the feedback was older than its maximum age.
+    let always = |run: &Run| {
+        for (fresh, end) in feedback_faults(run) {
+            let stale = fresh + run.b.feedback_max_age_ns;
+            assert!(
+                !run.cmds
+                    .iter()
+                    .any(|c| is_acting(c) && c.pose_receive_time_ns > stale && c.pose_receive_time_ns < end),
+                "{name}: acted on stale feedback"
+            );
+        }
+    };
+    let (run, (reactions, held_windows)) =
+        run_with(name, &repeated(kind, 100.0, ""), 4.0, &[], always, |run| judge_feedback_fault(run, name));
+    report(
+        name,
+        Some(run.b.feedback_stop_ns()),
+        &reactions,
+        &format!("STOP (feedback-stale), resumed after the run{}", held_note(held_windows)),
+    );
+}
+
+/// The plant's feedback faults, each from the last fresh feedback before it (the plant reports
+/// when it injected: a pause of the machine is never taken for the fault) to its end.
+fn feedback_faults(run: &Run) -> Vec<(u64, u64)> {
     let plant = read_report(&run._h.dir, "plant.json");
     let injected: Vec<(u64, u64)> =
         serde_json::from_value(plant["feedback_fault_windows_ns"].clone()).unwrap();
-    assert_eq!(injected.len(), REPEATS as usize, "{name}: the plant injected {} faults", injected.len());
+    assert_eq!(injected.len(), REPEATS as usize, "the plant injected {} faults", injected.len());
+    injected
+        .into_iter()
+        .map(|(start, end)| {
+            (run.rec.feedback.iter().map(|(_, f)| f.time_ns).filter(|&t| t <= start).max().unwrap(), end)
+        })
+        .collect()
+}
+
+/// Per fault: the feedback-stale STOP inside it (or a pose timeout the machine held the daemon
+/// in, counted), the STOP's reaction, and a recovery after it. None if the machine held every
+/// fault.
+fn judge_feedback_fault(run: &Run, name: &str) -> Option<(Vec<u64>, usize)> {
     let misses = read_misses(&run._h.dir).unwrap();
     let held = |from, to| held_through(&misses, &run.b, &run.rec.stalls, from, to);
     let run_end = run.cmds.last().map_or(0, |c| c.publish_time_ns);
-    let recovery_ns = run.b.resume_after_valid_poses * run.b.frame_ns + run.b.pose_deadline_ns;
+    let faults = feedback_faults(run);
     let mut reactions = Vec::new();
     let mut held_windows = 0;
-    for &(start, end) in &injected {
-        let fresh = run.rec.feedback.iter().map(|(_, f)| f.time_ns).filter(|&t| t <= start).max().unwrap();
+    for &(fresh, end) in &faults {
         let stop = first_stop_after(&run.cmds, fresh).expect("no STOP");
+        let mut window_held = false;
         // Inside the window, unless a machine stall held the daemon past its end.
         let stale_stop = run
             .cmds
@@ -521,18 +587,25 @@ fn feedback_fault(name: &str, kind: &str) {
             .filter(|c| c.publish_time_ns < end + run.rec.stalls.overlap_ns(fresh, c.publish_time_ns));
         if stale_stop.is_none() {
             // A STOP keeps its first cause (daemon `enter_stop`), and with stale feedback a valid
-            // pose only restarts its recovery: a daemon already stopped by a pose timeout when
-            // the feedback went stale stays in that STOP to the fault's end. Only the machine
-            // may have kept it stopped so.
+            // pose only restarts its recovery, while with fresh feedback it turns the STOP into
+            // Recovering. So: a pose timeout the machine explains came by the time the feedback
+            // went stale, and every command from it to the fault's end kept it.
             let stale_at = fresh + run.b.feedback_max_age_ns;
-            let stayed = run
-                .cmds
-                .iter()
-                .filter(|c| c.publish_time_ns > stale_at + run.b.frame_ns && c.publish_time_ns < end)
-                .all(|c| c.stop_reason == StopReason::PoseTimeout as u8);
+            let timed_out = misses.iter().rev().find(|m| m.detected_ns <= stale_at + run.b.frame_ns);
+            let kept = timed_out.is_some_and(|m| {
+                let after: Vec<&TorqueCommand> = run
+                    .cmds
+                    .iter()
+                    .filter(|c| c.publish_time_ns >= m.detected_ns && c.publish_time_ns < end)
+                    .collect();
+                after.iter().any(|c| c.publish_time_ns > stale_at + run.b.frame_ns)
+                    && after.iter().all(|c| c.stop_reason == StopReason::PoseTimeout as u8)
+                    && run.rec.stalls.fifo_applied
+                    && run.rec.stalls.explains_gap(m.since_ns, m.detected_ns, run.b.frame_ns)
+            });
             assert!(
-                stayed && held(stale_at, stale_at),
-                "{name}: no feedback-stale STOP inside the fault, and the machine did not hold the daemon"
+                kept,
+                "{name}: no feedback-stale STOP inside the fault, and no pose timeout the machine caused"
             );
             held_windows += 1;
         }
@@ -540,16 +613,30 @@ fn feedback_fault(name: &str, kind: &str) {
             check_reaction(name, fresh, stop.publish_time_ns, run.b.feedback_stop_ns(), &run.rec.stalls);
         reactions.push(reaction);
         match first_acting_after(&run.cmds, stop.publish_time_ns) {
-            Some(resumed) => assert!(resumed.publish_time_ns > end, "{name}: resumed inside the fault"),
-            None => assert!(held((end + recovery_ns).min(run_end), run_end), "{name}: never resumed"),
+            Some(resumed) => {
+                assert!(resumed.publish_time_ns > end, "{name}: resumed inside the fault");
+                let recovering = run
+                    .cmds
+                    .iter()
+                    .filter(|c| c.publish_time_ns > end && c.publish_time_ns < resumed.publish_time_ns)
+                    .filter(|c| c.stop_reason == StopReason::Recovering as u8 && c.pose_frame != 0)
+                    .count() as u64;
+                assert!(
+                    recovering + 1 >= run.b.resume_after_valid_poses,
+                    "{name}: resumed after {} valid poses, needs {}",
+                    recovering + 1,
+                    run.b.resume_after_valid_poses
+                );
+            }
+            None => {
+                let from = (end + run.b.recovery_ns()).min(run_end);
+                assert!(held(from, run_end), "{name}: never resumed");
+                window_held = true;
+            }
         }
+        held_windows += window_held as usize;
     }
-    report(
-        name,
-        Some(run.b.feedback_stop_ns()),
-        &reactions,
-        &format!("STOP (feedback-stale), resumed after the run{}", held_note(held_windows)),
-    );
+    (held_windows < faults.len()).then_some((reactions, held_windows))
 }
 
 #[test]
