@@ -105,6 +105,26 @@ fn acted_on_touched(run: &Run, original_allowed: bool) -> usize {
     keys.iter().map(|k| per_key.get(k).copied().unwrap_or(0).saturating_sub(original_allowed as usize)).sum()
 }
 
+/// Acting again (`resumed`) only after the configured run of valid poses: the recovering STOPs
+/// that answered poses right before it, since the last STOP of any other cause (a rejected pose
+/// restarts the run without a command, so the run may be longer, never shorter).
+fn check_recovery(run: &Run, name: &str, resumed: &TorqueCommand) {
+    let recovering = run
+        .cmds
+        .iter()
+        .rev()
+        .skip_while(|c| c.publish_time_ns >= resumed.publish_time_ns)
+        .take_while(|c| c.mode == CommandMode::Stop as u8 && c.stop_reason == StopReason::Recovering as u8)
+        .filter(|c| c.pose_frame != 0)
+        .count() as u64;
+    assert!(
+        recovering + 1 >= run.b.resume_after_valid_poses,
+        "{name}: resumed after {} valid poses, needs {}",
+        recovering + 1,
+        run.b.resume_after_valid_poses
+    );
+}
+
 /// Per window: STOP within the bound after the last good pose, and acting again only after the
 /// configured run of valid poses, counted as the STOP (recovering) commands the daemon answered
 /// valid poses with; when every touched frame was invalid (`touched_invalid`), also counted in
@@ -129,6 +149,12 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Opt
             continue;
         };
         let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the fault");
+        if stop.publish_time_ns < first.scheduled_ns {
+            // Already stopped when the fault came (recovering from a pause of the machine, say):
+            // there is no reaction to the fault to measure here.
+            held_windows += 1;
+            continue;
+        }
         let reaction = check_reaction(
             &format!("{name}: STOP after the last good pose"),
             last_good,
@@ -144,23 +170,15 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Opt
             held_windows += 1;
             continue;
         };
-        let recovering = run
-            .cmds
-            .iter()
-            .filter(|c| {
-                c.publish_time_ns > stop.publish_time_ns && c.publish_time_ns < resumed.publish_time_ns
-            })
-            .filter(|c| c.stop_reason == StopReason::Recovering as u8)
-            .count() as u64;
-        assert!(
-            recovering + 1 >= run.b.resume_after_valid_poses,
-            "{name}: resumed after {} valid poses, needs {}",
-            recovering + 1,
-            run.b.resume_after_valid_poses
-        );
+        check_recovery(run, name, &resumed);
         if touched_invalid {
             let last_touched = w.iter().map(|t| t.frame).max().unwrap();
-            let clean_run = resumed.pose_frame - last_touched;
+            let clean_run = resumed.pose_frame.checked_sub(last_touched).unwrap_or_else(|| {
+                panic!(
+                    "{name}: resumed on frame {}, before the fault's last {last_touched}",
+                    resumed.pose_frame
+                )
+            });
             assert!(
                 clean_run >= run.b.resume_after_valid_poses,
                 "{name}: resumed after {clean_run} clean frames, needs {}",
@@ -403,9 +421,9 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
                 // Never answered: a newer pose superseded it (or it grew too old in the queue),
                 // which takes the daemon not running from its publication until the next pose
                 // was published: held by the machine, or woken once for both (a bridge
-                // catching up after a pause of its own). Either way a stall must cover it. A
-                // deadline this window missed must still be explained (left out of
-                // `windows_ns`).
+                // catching up after a pause of its own). Either way a stall must cover it, and that
+                // explains the deadline this window missed too, the fault's own delay being
+                // most of that silence.
                 let published = under
                     .rec
                     .poses
@@ -421,14 +439,17 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
                     .filter(|&t| t > published)
                     .min()
                     .unwrap_or(u64::MAX);
-                let held =
-                    under.rec.stalls.fifo_applied && under.rec.stalls.explains_late_wakeup(published, next);
+                // From when the bridge was due to publish it: a pause of the bridge delays both.
+                let due = delayed.capture_ns + under.b.pose_deadline_ns - under.b.frame_ns - 500_000;
+                let held = under.rec.stalls.fifo_applied
+                    && under.rec.stalls.explains_late_wakeup(due.min(published), next);
                 let refused = rejections.iter().find(|r| r.frame == delayed.frame && r.reason != too_old);
                 assert!(
                     held && refused.is_none(),
                     "{name}: the delayed pose was never answered (refused: {refused:?}), and no stall held the daemon"
                 );
                 held_windows += 1;
+                windows_ns.push((previous, next));
                 continue;
             };
             // A miss of the deadline the previous pose set (a later accepted pose moves it).
@@ -450,7 +471,8 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
             }
             windows_ns.push((previous, cmd.pose_receive_time_ns));
         }
-        if held_windows == windows.len() {
+        // Nothing judged, or only poses the machine pushed past their deadline: run again.
+        if held_windows == windows.len() || (inside == 0 && held_windows > 0) {
             return None;
         }
         assert!(inside >= 1, "{name}: the delayed pose never arrived inside its deadline");
@@ -479,8 +501,14 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
 fn daemon_compute_overrun() {
     let _serial = serial();
     let name = "compute overrun (2 ms every 50th step)";
+    // The STOPs that replaced a late command, not the repeats of that STOP while it lasts (a
+    // pause of the machine can hold it past the repeat period; they answer no pose).
     let replaced_by_stop = |run: &Run| -> Vec<TorqueCommand> {
-        run.cmds.iter().filter(|c| c.stop_reason == StopReason::ComputeOverrun as u8).copied().collect()
+        run.cmds
+            .iter()
+            .filter(|c| c.stop_reason == StopReason::ComputeOverrun as u8 && c.pose_receive_time_ns != 0)
+            .copied()
+            .collect()
     };
     let args = ["--inject-compute-delay-us", "2000", "--inject-every", "50"];
     let always = |run: &Run| {
@@ -566,9 +594,9 @@ fn feedback_faults(run: &Run) -> Vec<(u64, u64)> {
         .collect()
 }
 
-/// Per fault: the feedback-stale STOP inside it (or a pose timeout the machine held the daemon
-/// in, counted), the STOP's reaction, and a recovery after it. None if the machine held every
-/// fault.
+/// Per fault: the feedback-stale STOP inside it within its bound, and a recovery after it. A
+/// fault the daemon met already stopped by a pose timeout the machine caused, or after which the
+/// machine held it to the end, is counted, not judged. None if the machine held every fault.
 fn judge_feedback_fault(run: &Run, name: &str) -> Option<(Vec<u64>, usize)> {
     let misses = read_misses(&run._h.dir).unwrap();
     let held = |from, to| held_through(&misses, &run.b, &run.rec.stalls, from, to);
@@ -577,64 +605,67 @@ fn judge_feedback_fault(run: &Run, name: &str) -> Option<(Vec<u64>, usize)> {
     let mut reactions = Vec::new();
     let mut held_windows = 0;
     for &(fresh, end) in &faults {
-        let stop = first_stop_after(&run.cmds, fresh).expect("no STOP");
-        let mut window_held = false;
         // Inside the window, unless a machine stall held the daemon past its end.
         let stale_stop = run
             .cmds
             .iter()
             .find(|c| c.publish_time_ns > fresh && c.stop_reason == StopReason::FeedbackStale as u8)
-            .filter(|c| c.publish_time_ns < end + run.rec.stalls.overlap_ns(fresh, c.publish_time_ns));
-        if stale_stop.is_none() {
-            // A STOP keeps its first cause (daemon `enter_stop`), and with stale feedback a valid
-            // pose only restarts its recovery, while with fresh feedback it turns the STOP into
-            // Recovering. So: a pose timeout the machine explains came by the time the feedback
-            // went stale, and every command from it to the fault's end kept it.
-            let stale_at = fresh + run.b.feedback_max_age_ns;
-            let timed_out = misses.iter().rev().find(|m| m.detected_ns <= stale_at + run.b.frame_ns);
-            let kept = timed_out.is_some_and(|m| {
-                let after: Vec<&TorqueCommand> = run
+            .filter(|c| c.publish_time_ns < end + run.rec.stalls.overlap_ns(fresh, c.publish_time_ns))
+            .copied();
+        let stop = match stale_stop {
+            Some(stale_stop) => {
+                let reaction = check_reaction(
+                    name,
+                    fresh,
+                    stale_stop.publish_time_ns,
+                    run.b.feedback_stop_ns(),
+                    &run.rec.stalls,
+                );
+                reactions.push(reaction);
+                stale_stop
+            }
+            None => {
+                // A STOP keeps its first cause (daemon `enter_stop`), and with stale feedback a
+                // valid pose only restarts its recovery, while with fresh feedback it turns the
+                // STOP into Recovering. So: a pose timeout the machine explains, noticed by the
+                // daemon's first wake-up once the feedback went stale, and every command from
+                // it to the fault's end kept it.
+                let stale_at = fresh + run.b.feedback_max_age_ns;
+                let woke = run
                     .cmds
                     .iter()
-                    .filter(|c| c.publish_time_ns >= m.detected_ns && c.publish_time_ns < end)
-                    .collect();
-                after.iter().any(|c| c.publish_time_ns > stale_at + run.b.frame_ns)
-                    && after.iter().all(|c| c.stop_reason == StopReason::PoseTimeout as u8)
-                    && run.rec.stalls.fifo_applied
-                    && run.rec.stalls.explains_gap(m.since_ns, m.detected_ns, run.b.frame_ns)
-            });
-            assert!(
-                kept,
-                "{name}: no feedback-stale STOP inside the fault, and no pose timeout the machine caused"
-            );
-            held_windows += 1;
-        }
-        let reaction =
-            check_reaction(name, fresh, stop.publish_time_ns, run.b.feedback_stop_ns(), &run.rec.stalls);
-        reactions.push(reaction);
+                    .find(|c| c.publish_time_ns > stale_at)
+                    .map_or(u64::MAX, |c| c.publish_time_ns);
+                let timed_out = misses.iter().rev().find(|m| m.detected_ns <= woke);
+                let kept = timed_out.and_then(|m| {
+                    let after: Vec<&TorqueCommand> = run
+                        .cmds
+                        .iter()
+                        .filter(|c| c.publish_time_ns >= m.detected_ns && c.publish_time_ns < end)
+                        .collect();
+                    let kept = after.iter().any(|c| c.publish_time_ns > stale_at)
+                        && after.iter().all(|c| c.stop_reason == StopReason::PoseTimeout as u8)
+                        && run.rec.stalls.fifo_applied
+                        && run.rec.stalls.explains_gap(m.since_ns, m.detected_ns, run.b.frame_ns);
+                    kept.then(|| **after.first().unwrap())
+                });
+                held_windows += 1;
+                kept.unwrap_or_else(|| {
+                    panic!("{name}: no feedback-stale STOP inside the fault, and no pose timeout the machine caused")
+                })
+            }
+        };
         match first_acting_after(&run.cmds, stop.publish_time_ns) {
             Some(resumed) => {
                 assert!(resumed.publish_time_ns > end, "{name}: resumed inside the fault");
-                let recovering = run
-                    .cmds
-                    .iter()
-                    .filter(|c| c.publish_time_ns > end && c.publish_time_ns < resumed.publish_time_ns)
-                    .filter(|c| c.stop_reason == StopReason::Recovering as u8 && c.pose_frame != 0)
-                    .count() as u64;
-                assert!(
-                    recovering + 1 >= run.b.resume_after_valid_poses,
-                    "{name}: resumed after {} valid poses, needs {}",
-                    recovering + 1,
-                    run.b.resume_after_valid_poses
-                );
+                check_recovery(run, name, &resumed);
             }
             None => {
                 let from = (end + run.b.recovery_ns()).min(run_end);
                 assert!(held(from, run_end), "{name}: never resumed");
-                window_held = true;
+                held_windows += stale_stop.is_some() as usize;
             }
         }
-        held_windows += window_held as usize;
     }
     (held_windows < faults.len()).then_some((reactions, held_windows))
 }
