@@ -125,13 +125,15 @@ pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stall
 /// run where the machine held the system this often tested the machine, not the system
 /// ([`HELD_MISSES`]).
 pub fn held_misses(dir: &Path, b: &Bounds, stalls: &Report) -> usize {
-    // Only a probe above every thread of the system tells the machine's stalls from the
-    // system's own delays (a daemon hogging a CPU would delay a probe below it).
-    if !stalls.fifo_applied {
-        return 0;
-    }
     let misses = read_misses(dir).expect("reading the daemon's missed deadlines");
-    misses.iter().filter(|m| stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)).count()
+    misses.iter().filter(|m| held_by_the_machine(m, b, stalls)).count()
+}
+
+/// Whether a stall of the machine explains a missed pose deadline, by a probe at real-time
+/// priority only: only a probe above every thread of the system tells the machine's stalls from
+/// the system's own delays (a daemon hogging a CPU would delay a probe below it).
+pub fn held_by_the_machine(m: &MissWindow, b: &Bounds, stalls: &Report) -> bool {
+    stalls.fifo_applied && stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)
 }
 
 /// Whether the machine kept the daemon stopped through all of `[from_ns, to_ns]` (a single
@@ -140,13 +142,10 @@ pub fn held_misses(dir: &Path, b: &Bounds, stalls: &Report) -> usize {
 /// it noticed, since the STOP such a miss causes lasts that long. Where it did, the machine, not
 /// the fault, decided what the daemon did.
 pub fn held_through(misses: &[MissWindow], b: &Bounds, stalls: &Report, from_ns: u64, to_ns: u64) -> bool {
-    if !stalls.fifo_applied {
-        return false;
-    }
     let recovery_ns = b.recovery_ns();
     let mut held: Vec<(u64, u64)> = misses
         .iter()
-        .filter(|m| stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns))
+        .filter(|m| held_by_the_machine(m, b, stalls))
         .map(|m| (m.since_ns, m.detected_ns + recovery_ns))
         .collect();
     held.sort_unstable();
@@ -176,6 +175,20 @@ pub fn held_before(
     let first_pose = cmds.iter().find(|c| c.pose_frame != 0).map_or(0, |c| c.publish_time_ns);
     let from = first_pose + b.recovery_ns();
     from >= until_ns || held_through(misses, b, stalls, from, until_ns)
+}
+
+/// Whether the machine kept a daemon that never acted again after `from_ns` from doing so: it
+/// could act a recovery later, and the machine held it from then to its last command
+/// ([`held_through`]).
+pub fn held_after(
+    cmds: &[TorqueCommand],
+    misses: &[MissWindow],
+    b: &Bounds,
+    stalls: &Report,
+    from_ns: u64,
+) -> bool {
+    let end = cmds.last().map_or(0, |c| c.publish_time_ns);
+    held_through(misses, b, stalls, (from_ns + b.recovery_ns()).min(end), end)
 }
 
 /// For a result row: how many fault windows the machine held the daemon through, if any.

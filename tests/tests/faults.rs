@@ -135,9 +135,6 @@ fn check_recovery(run: &Run, name: &str, resumed: &TorqueCommand) {
 fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Option<(Vec<u64>, usize)> {
     let wins = touched_windows(run, name);
     let misses = read_misses(&run._h.dir).unwrap();
-    let held = |from, to| held_through(&misses, &run.b, &run.rec.stalls, from, to);
-    let recovery_ns = run.b.recovery_ns();
-    let end = run.cmds.last().map_or(0, |c| c.publish_time_ns);
     let mut reactions = Vec::new();
     let mut held_windows = 0;
     for w in &wins {
@@ -166,7 +163,8 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Opt
         let Some(resumed) = first_acting_after(&run.cmds, stop.publish_time_ns) else {
             // It would have resumed a recovery after the fault's last frame, unless held to the end.
             let last = w.last().unwrap().scheduled_ns;
-            assert!(held((last + recovery_ns).min(end), end), "{name}: never resumed after the fault");
+            let held = held_after(&run.cmds, &misses, &run.b, &run.rec.stalls, last);
+            assert!(held, "{name}: never resumed after the fault");
             held_windows += 1;
             continue;
         };
@@ -402,7 +400,7 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
         let mut inside = 0;
         let mut held_windows = 0;
         let mut windows_ns = Vec::new();
-        let windows = touched_windows(&under, name);
+        let windows = touched_windows(under, name);
         for w in &windows {
             let delayed = w.first().unwrap();
             let previous = under
@@ -599,8 +597,6 @@ fn feedback_faults(run: &Run) -> Vec<(u64, u64)> {
 /// machine held it to the end, is counted, not judged. None if the machine held every fault.
 fn judge_feedback_fault(run: &Run, name: &str) -> Option<(Vec<u64>, usize)> {
     let misses = read_misses(&run._h.dir).unwrap();
-    let held = |from, to| held_through(&misses, &run.b, &run.rec.stalls, from, to);
-    let run_end = run.cmds.last().map_or(0, |c| c.publish_time_ns);
     let faults = feedback_faults(run);
     let mut reactions = Vec::new();
     let mut held_windows = 0;
@@ -645,8 +641,7 @@ fn judge_feedback_fault(run: &Run, name: &str) -> Option<(Vec<u64>, usize)> {
                         .collect();
                     let kept = after.iter().any(|c| c.publish_time_ns > stale_at)
                         && after.iter().all(|c| c.stop_reason == StopReason::PoseTimeout as u8)
-                        && run.rec.stalls.fifo_applied
-                        && run.rec.stalls.explains_gap(m.since_ns, m.detected_ns, run.b.frame_ns);
+                        && held_by_the_machine(m, &run.b, &run.rec.stalls);
                     kept.then(|| **after.first().unwrap())
                 });
                 held_windows += 1;
@@ -661,8 +656,8 @@ fn judge_feedback_fault(run: &Run, name: &str) -> Option<(Vec<u64>, usize)> {
                 check_recovery(run, name, &resumed);
             }
             None => {
-                let from = (end + run.b.recovery_ns()).min(run_end);
-                assert!(held(from, run_end), "{name}: never resumed");
+                let held = held_after(&run.cmds, &misses, &run.b, &run.rec.stalls, end);
+                assert!(held, "{name}: never resumed");
                 held_windows += stale_stop.is_some() as usize;
             }
         }
