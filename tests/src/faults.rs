@@ -8,6 +8,7 @@ use ipc_types::messages::{ActuatorFeedback, CommandMode, PlantMode, PlantState, 
 use scenario::Scenario;
 use stall_probe::Report;
 
+pub use crate::held::*;
 use crate::system::Recording;
 
 /// The configured deadlines, in ns.
@@ -120,93 +121,6 @@ pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stall
     }
     reaction
 }
-
-/// How many pose deadlines the daemon in `dir` missed that a stall of the machine explains: a
-/// run where the machine held the system this often tested the machine, not the system
-/// ([`HELD_MISSES`]).
-pub fn held_misses(dir: &Path, b: &Bounds, stalls: &Report) -> usize {
-    let misses = read_misses(dir).expect("reading the daemon's missed deadlines");
-    misses.iter().filter(|m| held_by_the_machine(m, b, stalls)).count()
-}
-
-/// Whether a stall of the machine explains a missed pose deadline, by a probe at real-time
-/// priority only: only a probe above every thread of the system tells the machine's stalls from
-/// the system's own delays (a daemon hogging a CPU would delay a probe below it).
-pub fn held_by_the_machine(m: &MissWindow, b: &Bounds, stalls: &Report) -> bool {
-    stalls.fifo_applied && stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)
-}
-
-/// Whether the machine kept the daemon stopped through all of `[from_ns, to_ns]` (a single
-/// instant if they are equal): every instant lies in a pose deadline miss that a stall explains
-/// (a probe at real-time priority only), from the last pose it took to a recovery's length after
-/// it noticed, since the STOP such a miss causes lasts that long. Where it did, the machine, not
-/// the fault, decided what the daemon did.
-pub fn held_through(misses: &[MissWindow], b: &Bounds, stalls: &Report, from_ns: u64, to_ns: u64) -> bool {
-    let recovery_ns = b.recovery_ns();
-    let mut held: Vec<(u64, u64)> = misses
-        .iter()
-        .filter(|m| held_by_the_machine(m, b, stalls))
-        .map(|m| (m.since_ns, m.detected_ns + recovery_ns))
-        .collect();
-    held.sort_unstable();
-    // Sweep: how far from `from_ns` the held stretches reach without a gap.
-    let mut reached = None;
-    for (since, until) in held {
-        let cursor = reached.unwrap_or(from_ns);
-        if since > cursor {
-            break;
-        }
-        if until > cursor {
-            reached = Some(until);
-        }
-    }
-    reached.is_some_and(|r| r > to_ns)
-}
-
-/// Whether the machine kept a daemon that never acted before `until_ns` from doing so: it could
-/// act a recovery after its first pose, and the machine held it from then on ([`held_through`]).
-pub fn held_before(
-    cmds: &[TorqueCommand],
-    misses: &[MissWindow],
-    b: &Bounds,
-    stalls: &Report,
-    until_ns: u64,
-) -> bool {
-    let first_pose = cmds.iter().find(|c| c.pose_frame != 0).map_or(0, |c| c.publish_time_ns);
-    let from = first_pose + b.recovery_ns();
-    from >= until_ns || held_through(misses, b, stalls, from, until_ns)
-}
-
-/// Whether the machine kept a daemon that never acted again after `from_ns` from doing so: it
-/// could act a recovery later, and the machine held it from then to its last command
-/// ([`held_through`]).
-pub fn held_after(
-    cmds: &[TorqueCommand],
-    misses: &[MissWindow],
-    b: &Bounds,
-    stalls: &Report,
-    from_ns: u64,
-) -> bool {
-    let end = cmds.last().map_or(0, |c| c.publish_time_ns);
-    held_through(misses, b, stalls, (from_ns + b.recovery_ns()).min(end), end)
-}
-
-/// For a result row: how many fault windows the machine held the daemon through, if any.
-pub fn held_note(held_windows: usize) -> String {
-    match held_windows {
-        0 => String::new(),
-        n => format!(" ({n} window(s) held by the machine, not judged)"),
-    }
-}
-
-/// Deadline misses explained by the machine's stalls from which a fault run is repeated: a
-/// quiet run has none to a few, and a machine that held the daemon 99 times in 4 s (seen in
-/// CI) kept it from ever tracking, so a fault had nothing to interrupt.
-pub const HELD_MISSES: usize = 10;
-
-/// Attempts at a fault run: the last is judged whatever the machine did, and fails if the
-/// machine held the daemon through every fault window of it.
-pub const RUN_ATTEMPTS: usize = 3;
 
 /// The deadlines the daemon in `dir` missed that no stall of the machine explains, outside the
 /// windows `[from, to]` of `injected` (where the fault itself is the explanation).

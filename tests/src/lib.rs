@@ -2,6 +2,7 @@
 
 pub mod counting_alloc;
 pub mod faults;
+pub mod held;
 pub mod latency;
 pub mod odrive_system;
 pub mod qp_oracle;

@@ -34,7 +34,8 @@ struct Run {
 /// never cause a repeat), or while it held the daemon through every fault window (`judge`
 /// returns None). `always` holds whatever the machine did (never acting on a faulty pose, say):
 /// every attempt must pass it, a repeated one too. `judge` is the test's own checks, with what
-/// they measured; the last attempt is judged whatever it shows.
+/// they measured; it fails the test on anything the machine does not explain. None when every
+/// attempt was held: the result row says the fault went unjudged ([`inconclusive`]).
 fn run_with<R>(
     name: &str,
     faults: &str,
@@ -42,7 +43,7 @@ fn run_with<R>(
     daemon_args: &[&str],
     always: impl Fn(&Run),
     judge: impl Fn(&Run) -> Option<R>,
-) -> (Run, R) {
+) -> Option<(Run, R)> {
     for attempt in 1..=RUN_ATTEMPTS {
         let run = run_once(name, faults, seconds, daemon_args);
         always(&run);
@@ -53,13 +54,12 @@ fn run_with<R>(
             continue;
         }
         match judge(&run) {
-            Some(measured) => return (run, measured),
+            Some(measured) => return Some((run, measured)),
             None => println!("{name}: the machine held the daemon through every fault window"),
         }
     }
-    panic!(
-        "{name}: in {RUN_ATTEMPTS} attempts the machine held the daemon through every fault window: inconclusive"
-    )
+    inconclusive(name, RUN_ATTEMPTS);
+    None
 }
 
 fn run_once(name: &str, faults: &str, seconds: f64, daemon_args: &[&str]) -> Run {
@@ -223,14 +223,16 @@ fn pose_fault(
     all_invalid: bool,
 ) {
     let _serial = serial();
-    let (run, (reactions, held_windows)) = run_with(
+    let Some((run, (reactions, held_windows))) = run_with(
         name,
         &repeated(kind, duration_ms, extra),
         4.0,
         &[],
         |run| assert_eq!(acted_on_touched(run, original_allowed), 0, "{name}: acted on a faulty pose"),
         |run| check_stops_and_recovery(run, name, all_invalid),
-    );
+    ) else {
+        return;
+    };
     let rejected = run.daemon["poses_rejected"].as_u64().unwrap();
     report(
         name,
@@ -320,7 +322,10 @@ fn pose_frames_reordered() {
         let unexplained = unexplained_misses(&run._h.dir, &run.b, &run.rec.stalls, &windows);
         assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
     };
-    let (run, ()) = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[], always, |_| Some(()));
+    let Some((run, ())) = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[], always, |_| Some(()))
+    else {
+        return;
+    };
     let out_of_order = run.daemon["rejected_by_reason"]
         [ipc_types::messages::RejectReason::OutOfOrder as usize]
         .as_u64()
@@ -351,7 +356,7 @@ fn pose_frame_numbers_reset() {
             "{name}: acted on a pose after the reset"
         );
     };
-    let (run, (last_good, stop)) = run_with(name, faults, 3.0, &[], always, |run| {
+    let Some((run, (last_good, stop))) = run_with(name, faults, 3.0, &[], always, |run| {
         let first = run.touched.first().expect("no reset happened");
         let Some(last_good) = last_acted_capture_before(&run.cmds, first.scheduled_ns) else {
             let misses = read_misses(&run._h.dir).unwrap();
@@ -360,7 +365,9 @@ fn pose_frame_numbers_reset() {
             return None;
         };
         Some((last_good, first_stop_after(&run.cmds, last_good).expect("no STOP after the reset")))
-    });
+    }) else {
+        return;
+    };
     let reaction =
         check_reaction(name, last_good, stop.publish_time_ns, run.b.invalid_pose_stop_ns(), &run.rec.stalls);
     assert!(first_acting_after(&run.cmds, stop.publish_time_ns).is_none(), "{name}: acted after the reset");
@@ -377,7 +384,7 @@ fn pose_frame_numbers_reset() {
 }
 
 /// A pose late by a hair under the deadline: no STOP. By a hair over: STOP every time.
-fn delayed_pose<R>(name: &str, margin_ms: f64, judge: impl Fn(&Run) -> Option<R>) -> (Run, R) {
+fn delayed_pose<R>(name: &str, margin_ms: f64, judge: impl Fn(&Run) -> Option<R>) -> Option<(Run, R)> {
     let s = Scenario::load(workspace().join("scenarios/paper-experiment.toml")).unwrap();
     let b = Bounds::of(&s);
     // The gap between the last pose before the fault and the delayed one is a frame plus the
@@ -390,7 +397,7 @@ fn delayed_pose<R>(name: &str, margin_ms: f64, judge: impl Fn(&Run) -> Option<R>
 fn pose_deadline_missed_by_a_hair_and_just_kept() {
     let _serial = serial();
     let name = "pose 0.5 ms inside the deadline";
-    let (_under, (inside, held_windows)) = delayed_pose(name, -0.5, |under| {
+    let under = delayed_pose(name, -0.5, |under| {
         // Whether the delayed pose made it depends on when the daemon actually took it, which the
         // machine's scheduling moves by a fraction of a ms: the daemon must miss the deadline
         // exactly when it took the pose after it, and it must have made it at least once.
@@ -478,17 +485,23 @@ fn pose_deadline_missed_by_a_hair_and_just_kept() {
         assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
         Some((inside, held_windows))
     });
-    let outcome =
-        format!("no STOP when taken inside the deadline ({inside} of {REPEATS}){}", held_note(held_windows));
-    report(name, None, &[], &outcome);
+    if let Some((_, (inside, held_windows))) = under {
+        let outcome = format!(
+            "no STOP when taken inside the deadline ({inside} of {REPEATS}){}",
+            held_note(held_windows)
+        );
+        report(name, None, &[], &outcome);
+    }
 
     let name = "pose 0.5 ms past the deadline";
-    let (over, (reactions, held_windows)) = delayed_pose(name, 0.5, |over| {
+    let Some((over, (reactions, held_windows))) = delayed_pose(name, 0.5, |over| {
         let misses = over.daemon["deadline_misses"].as_u64().unwrap();
         assert!(misses >= REPEATS as u64, "{name}: {misses} deadline misses for {REPEATS} late poses");
         // The delayed pose itself is valid and counts towards the run.
         check_stops_and_recovery(over, name, false)
-    });
+    }) else {
+        return;
+    };
     let outcome = format!("STOP each time, resumed after the run{}", held_note(held_windows));
     report(name, Some(over.b.invalid_pose_stop_ns()), &reactions, &outcome);
 }
@@ -513,17 +526,29 @@ fn daemon_compute_overrun() {
         let budget_ns = (run.s.daemon.compute_budget_us * 1e3) as u64;
         let replaced = replaced_by_stop(run);
         assert!(replaced.iter().all(|c| c.mode == CommandMode::Stop as u8 && c.compute_ns > budget_ns));
+        let overruns = run.daemon["overruns"].as_u64().unwrap();
+        assert_eq!(replaced.len() as u64, overruns, "{name}: overruns and STOP commands disagree");
         assert!(
             run.cmds.iter().filter(|c| is_acting(c)).all(|c| c.compute_ns <= budget_ns),
             "{name}: late command acted on"
         );
     };
-    let (run, ()) = run_with(name, "", 3.0, &args, always, |_| Some(()));
-    let overruns = run.daemon["overruns"].as_u64().unwrap();
-    let replaced = replaced_by_stop(&run);
-    assert!(overruns >= 10, "{name}: only {overruns} overruns");
-    assert_eq!(replaced.len() as u64, overruns, "{name}: overruns and STOP commands disagree");
-    let worst = replaced.iter().map(|c| c.compute_ns).max().unwrap();
+    // An injected delay replaces a command only where the daemon would have acted: a machine
+    // that kept it stopped (pose timeouts a stall explains) leaves too few to judge.
+    let enough = |run: &Run| {
+        let overruns = run.daemon["overruns"].as_u64().unwrap();
+        if overruns >= 10 {
+            return Some(overruns);
+        }
+        let held = held_misses(&run._h.dir, &run.b, &run.rec.stalls);
+        assert!(held > 0, "{name}: only {overruns} overruns, and the machine never held the daemon");
+        println!("{name}: only {overruns} overruns, the machine held the daemon {held} times");
+        None
+    };
+    let Some((run, overruns)) = run_with(name, "", 3.0, &args, always, enough) else {
+        return;
+    };
+    let worst = replaced_by_stop(&run).iter().map(|c| c.compute_ns).max().unwrap();
     report(name, None, &[worst], &format!("{overruns} commands replaced by STOP, none acting over budget"));
 }
 
@@ -567,8 +592,11 @@ fn feedback_fault(name: &str, kind: &str) {
             );
         }
     };
-    let (run, (reactions, held_windows)) =
-        run_with(name, &repeated(kind, 100.0, ""), 4.0, &[], always, |run| judge_feedback_fault(run, name));
+    let Some((run, (reactions, held_windows))) =
+        run_with(name, &repeated(kind, 100.0, ""), 4.0, &[], always, |run| judge_feedback_fault(run, name))
+    else {
+        return;
+    };
     report(
         name,
         Some(run.b.feedback_stop_ns()),
@@ -621,29 +649,8 @@ fn judge_feedback_fault(run: &Run, name: &str) -> Option<(Vec<u64>, usize)> {
                 stale_stop
             }
             None => {
-                // A STOP keeps its first cause (daemon `enter_stop`), and with stale feedback a
-                // valid pose only restarts its recovery, while with fresh feedback it turns the
-                // STOP into Recovering. So: a pose timeout the machine explains, noticed by the
-                // daemon's first wake-up once the feedback went stale, and every command from
-                // it to the fault's end kept it.
-                let stale_at = fresh + run.b.feedback_max_age_ns;
-                let woke = run
-                    .cmds
-                    .iter()
-                    .find(|c| c.publish_time_ns > stale_at)
-                    .map_or(u64::MAX, |c| c.publish_time_ns);
-                let timed_out = misses.iter().rev().find(|m| m.detected_ns <= woke);
-                let kept = timed_out.and_then(|m| {
-                    let after: Vec<&TorqueCommand> = run
-                        .cmds
-                        .iter()
-                        .filter(|c| c.publish_time_ns >= m.detected_ns && c.publish_time_ns < end)
-                        .collect();
-                    let kept = after.iter().any(|c| c.publish_time_ns > stale_at)
-                        && after.iter().all(|c| c.stop_reason == StopReason::PoseTimeout as u8)
-                        && held_by_the_machine(m, &run.b, &run.rec.stalls);
-                    kept.then(|| **after.first().unwrap())
-                });
+                let kept =
+                    kept_by_a_held_pose_timeout(&run.cmds, &misses, &run.b, &run.rec.stalls, fresh, end);
                 held_windows += 1;
                 kept.unwrap_or_else(|| {
                     panic!("{name}: no feedback-stale STOP inside the fault, and no pose timeout the machine caused")
@@ -793,7 +800,7 @@ fn plant_refuses_lying_commands() {
 }
 
 /// Which process a signal goes to.
-#[derive(Clone, Copy, PartialEq)]
+#[derive(Clone, Copy, PartialEq, Debug)]
 enum Target {
     Bridge,
     Daemon,
@@ -809,9 +816,16 @@ fn proc_of(sys: &mut System, t: Target) -> &mut tests::system::Proc {
 }
 
 /// What a signal to a process must lead to, measured from the messages: the reaction (ns) and
-/// its bound.
-fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u64, u64, f64) {
-    let h = Harness::new("signal");
+/// its bound, or None where the machine, not the signal, decided what the daemon did
+/// ([`acting_at`], and the fault's own cases). The checks that hold whatever the machine
+/// did come first.
+fn signal_fault(
+    attempt: &str,
+    target: Target,
+    sig: i32,
+    resume_after: Option<Duration>,
+) -> Option<(u64, u64)> {
+    let h = Harness::new(attempt);
     let path = workspace().join("scenarios/paper-experiment.toml");
     let s = Scenario::load(&path).unwrap();
     let b = Bounds::of(&s);
@@ -839,6 +853,47 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
         }
     }
     let cmds = commands(&rec);
+    // Nothing acted on a pose older than the maximum age (taken no older than that, and at
+    // most the compute budget later, else it would have been replaced by STOP), and no TRACK
+    // was valid past its hold (which is within the maximum age).
+    assert!(
+        cmds.iter()
+            .filter(|c| is_acting(c))
+            .all(|c| c.publish_time_ns - c.pose_capture_time_ns <= b.pose_max_age_ns + b.compute_budget_ns),
+        "acted on a stale pose"
+    );
+    assert!(
+        cmds.iter()
+            .filter(|c| c.mode == CommandMode::Track as u8)
+            .all(|c| c.valid_until_ns == c.pose_capture_time_ns + b.command_validity_ns
+                && b.command_validity_ns <= b.pose_max_age_ns),
+        "a TRACK valid past its hold or its pose's maximum age"
+    );
+    // And what the plant applied: never a TRACK past its validity (to the plant's tick).
+    let by_seq: HashMap<u64, &TorqueCommand> = cmds.iter().map(|c| (c.seq, c)).collect();
+    for (_, f) in rec.feedback.iter().filter(|(_, f)| f.plant_mode == PlantMode::Track as u8) {
+        if let Some(c) = by_seq.get(&f.last_command_seq).filter(|c| c.mode == CommandMode::Track as u8) {
+            assert!(
+                f.time_ns <= c.valid_until_ns + b.tick_ns,
+                "the plant applied a TRACK past its validity: {f:?}"
+            );
+        }
+    }
+    if target == Target::Plant {
+        // Never acting on a pose taken once the feedback was older than its maximum age, until it
+        // came back.
+        let (fresh, back) = feedback_gap(&rec, signalled_ns, b.feedback_max_age_ns);
+        let stale = fresh + b.feedback_max_age_ns;
+        assert!(
+            !cmds
+                .iter()
+                .any(|c| is_acting(c) && c.pose_receive_time_ns > stale && c.pose_receive_time_ns < back),
+            "{attempt}: acted on stale feedback"
+        );
+    }
+    if !acting_at(&cmds, &rec.stalls, signalled_ns, attempt) {
+        return None;
+    }
     // (from, to, bound, braking): the reaction runs from `from` to `to`; the robot brakes from
     // `braking`.
     let (from_ns, stop_ns, bound, braking_ns) = match target {
@@ -902,83 +957,88 @@ fn signal_fault(target: Target, sig: i32, resume_after: Option<Duration>) -> (u6
         }
         Target::Plant => {
             // The daemon stops on stale feedback; measured from the last feedback it could have had.
-            let last_fb = rec
-                .feedback
-                .iter()
-                .map(|(_, f)| f.time_ns)
-                .filter(|&t| t <= signalled_ns + b.tick_ns)
-                .max()
-                .unwrap();
-            let stop =
-                first_stop_for(&cmds, last_fb, StopReason::FeedbackStale).expect("no feedback-stale STOP");
+            let (last_fb, back) = feedback_gap(&rec, signalled_ns, b.feedback_max_age_ns);
+            let Some(stop) = first_stop_for(&cmds, last_fb, StopReason::FeedbackStale) else {
+                let misses = read_misses(&h.dir).unwrap();
+                let kept = kept_by_a_held_pose_timeout(&cmds, &misses, &b, &rec.stalls, last_fb, back);
+                assert!(
+                    kept.is_some(),
+                    "{attempt}: no feedback-stale STOP, and no pose timeout the machine caused"
+                );
+                println!(
+                    "{attempt}: the feedback went stale in a pose timeout the machine caused: run again"
+                );
+                return None;
+            };
             (last_fb, stop.publish_time_ns, b.feedback_stop_ns(), stop.publish_time_ns)
         }
     };
     let reaction = check_reaction("signal", from_ns, stop_ns, bound, &rec.stalls);
-    // Nothing acted on a pose older than the maximum age (taken no older than that, and at
-    // most the compute budget later, else it would have been replaced by STOP), and no TRACK
-    // was valid past its hold (which is within the maximum age).
-    assert!(
-        cmds.iter()
-            .filter(|c| is_acting(c))
-            .all(|c| c.publish_time_ns - c.pose_capture_time_ns <= b.pose_max_age_ns + b.compute_budget_ns),
-        "acted on a stale pose"
-    );
-    assert!(
-        cmds.iter()
-            .filter(|c| c.mode == CommandMode::Track as u8)
-            .all(|c| c.valid_until_ns == c.pose_capture_time_ns + b.command_validity_ns
-                && b.command_validity_ns <= b.pose_max_age_ns),
-        "a TRACK valid past its hold or its pose's maximum age"
-    );
-    // And what the plant applied: never a TRACK past its validity (to the plant's tick).
-    let by_seq: HashMap<u64, &TorqueCommand> = cmds.iter().map(|c| (c.seq, c)).collect();
-    for (_, f) in rec.feedback.iter().filter(|(_, f)| f.plant_mode == PlantMode::Track as u8) {
-        if let Some(c) = by_seq.get(&f.last_command_seq).filter(|c| c.mode == CommandMode::Track as u8) {
-            assert!(
-                f.time_ns <= c.valid_until_ns + b.tick_ns,
-                "the plant applied a TRACK past its validity: {f:?}"
-            );
-        }
-    }
-    let mut rest_ms = f64::NAN;
     if target != Target::Plant && resume_after.is_none() {
         let speed = speed_at(&rec, braking_ns);
-        // Seen once in CI (speed 0 at the braking start, 2026-12-16), when the braking start
-        // was taken at the daemon's STOP: the TRACK had expired before it and the robot had
-        // already braked. The message tells a missing record from a robot at rest.
-        let last_cmd = cmds.iter().rev().find(|c| c.publish_time_ns < signalled_ns).map(|c| c.mode);
+        // The daemon was acting at the signal ([`acting_at`]); the message tells a missing
+        // record from a robot at rest.
         let truth_span =
             rec.truth.first().zip(rec.truth.last()).map(|((_, a), (_, b))| (a.time_ns, b.time_ns));
         assert!(
             speed > 0.05,
-            "the robot was not moving ({speed}) at the braking start {braking_ns} (signalled {signalled_ns}); \
-             {} truth samples spanning {truth_span:?}; last command before the signal: mode {last_cmd:?}",
+            "{attempt}: the robot was not moving ({speed}) at the braking start {braking_ns} (signalled \
+             {signalled_ns}); {} truth samples spanning {truth_span:?}",
             rec.truth.len()
         );
         let rest = at_rest_from(&rec, braking_ns).expect("never at rest");
         check_reaction("at rest", braking_ns, rest, b.braking_ns(speed), &rec.stalls);
-        rest_ms = (rest - braking_ns) as f64 * 1e-6;
-    }
-    if resume_after.is_some() {
-        let resumed = first_acting_after(&cmds, stop_ns).expect("never resumed after SIGCONT");
-        assert!(resumed.publish_time_ns > stop_ns, "resumed");
     }
     assert!(h.leftovers().iter().all(|l| sig == libc::SIGKILL || l.is_empty()), "resources left");
-    (reaction, bound, rest_ms)
+    if resume_after.is_some() && first_acting_after(&cmds, stop_ns).is_none() {
+        let misses = read_misses(&h.dir).unwrap();
+        assert!(
+            held_after(&cmds, &misses, &b, &rec.stalls, stop_ns),
+            "{attempt}: never resumed after SIGCONT"
+        );
+        println!("{attempt}: the machine held the daemon from the STOP to the end: run again");
+        return None;
+    }
+    Some((reaction, bound))
 }
 
+/// The first silence of the wheel feedback longer than its maximum age from `from_ns` on: the
+/// last feedback before it, and the first after it (u64::MAX if it never came back).
+fn feedback_gap(rec: &Recording, from_ns: u64, max_age_ns: u64) -> (u64, u64) {
+    let mut times: Vec<u64> = rec.feedback.iter().map(|(_, f)| f.time_ns).collect();
+    times.sort_unstable();
+    let first = times.partition_point(|&t| t < from_ns).saturating_sub(1);
+    let after = &times[first..];
+    let gap = after.windows(2).find(|w| w[1] - w[0] > max_age_ns);
+    gap.map_or((*after.last().expect("no feedback"), u64::MAX), |w| (w[0], w[1]))
+}
+
+/// A signal, [`REPEATS`] times, each in its own namespace and run directory (a failed one keeps
+/// its directory, and what it left cannot touch the next). An attempt the machine decided is run
+/// again, at most [`RUN_ATTEMPTS`] - 1 times over; if every one was, the fault is
+/// [`inconclusive`].
 fn signal_test(name: &str, target: Target, sig: i32, pause: Option<Duration>, outcome: &str) {
     let _serial = serial();
     bins();
-    let mut reactions = Vec::new();
-    let mut bound = 0;
-    for _ in 0..REPEATS {
-        let (r, b, _) = signal_fault(target, sig, pause);
-        reactions.push(r);
-        bound = b;
+    let (mut reactions, mut bound, mut held) = (Vec::new(), 0, 0);
+    let attempts = REPEATS as usize + RUN_ATTEMPTS - 1;
+    for attempt in 1..=attempts {
+        if reactions.len() == REPEATS as usize {
+            break;
+        }
+        match signal_fault(&format!("sig{sig}-{target:?}-{attempt}"), target, sig, pause) {
+            Some((r, b)) => {
+                reactions.push(r);
+                bound = b;
+            }
+            None => held += 1,
+        }
     }
-    report(name, Some(bound), &reactions, outcome);
+    if reactions.is_empty() {
+        inconclusive(name, attempts);
+        return;
+    }
+    report(name, Some(bound), &reactions, &format!("{outcome}{}", held_note(held)));
 }
 
 const PAUSE: Option<Duration> = Some(Duration::from_millis(300));

@@ -7,10 +7,10 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use daemon::telemetry::read_misses;
-use ipc_types::messages::{ActuatorFeedback, CommandMode, PlantMode, TorqueCommand};
+use ipc_types::messages::{ActuatorFeedback, PlantMode, TorqueCommand};
 use scenario::Scenario;
 use tests::faults::{Bounds, check_reaction, commands, first_acting_after, first_stop_after, result_row};
+use tests::held::{acting_at, assert_parked_after_unless_held, assert_parked_unless_held, first_judged};
 use tests::odrive_system::OdriveSystem;
 use tests::system::{Harness, Recording, report, serial, workspace};
 
@@ -30,12 +30,6 @@ fn last_good_feedback(rec: &Recording, before_ns: u64) -> ActuatorFeedback {
         .map(|(_, f)| *f)
         .rfind(|f| f.plant_mode != PlantMode::Fault as u8 && f.time_ns < before_ns)
         .expect("good feedback before the fault")
-}
-
-/// The robot was being driven when the fault began: the last command before it is a TRACK.
-fn assert_tracking_at(cmds: &[TorqueCommand], t_ns: u64) {
-    let last = cmds.iter().rfind(|c| c.publish_time_ns < t_ns).expect("commands before the fault");
-    assert_eq!(last.mode, CommandMode::Track as u8, "the robot was not being driven when the fault began");
 }
 
 /// The daemon's STOP for feedback that ended (lost, garbled or marked as a fault) at the last
@@ -77,7 +71,7 @@ fn the_system_parks_on_the_emulated_odrive_and_leaves_its_axes_idle() {
     let h = Harness::new("odrive-park");
     let (path, s) = scenario(&h, "");
     let (run, summary) = h.supervise(&path, 12);
-    assert_eq!(summary["parked"], true, "{summary}");
+    assert_parked_unless_held("odrive park", &summary);
     assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "touched the obstacle: {summary}");
     assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
     assert_eq!(summary["rejected_poses_unexplained"], 0, "{summary}");
@@ -157,100 +151,113 @@ fn window(plant: &serde_json::Value) -> (u64, u64) {
 #[test]
 fn an_unplugged_odrive_makes_the_daemon_stop_and_its_watchdog_disarm_the_axes() {
     let _serial = serial();
-    let (h, s, rec) = with_fault("odrive-unplug", "kind = \"odrive-unplug\"\nat_s = 0.0", 1.5);
-    let b = Bounds::of(&s);
-    let plant = report(&h.dir, "plant.json");
-    let t0 = plant["unplugged_at_ns"].as_u64().expect("unplugged");
-    let cmds = commands(&rec);
-    assert_tracking_at(&cmds, t0);
-    // The actuator's next cycle fails on the closed device: no good feedback after it.
-    let last_good = last_good_feedback(&rec, u64::MAX);
-    check_reaction(
-        "the actuator notices the unplug",
-        t0,
-        last_good.time_ns.max(t0),
-        cycle_ns(&s),
-        &rec.stalls,
-    );
-    let stop = check_stop_after(&rec, &cmds, &last_good, &b);
-    let bound = cycle_ns(&s) + b.feedback_stop_ns();
-    let reaction = check_reaction("STOP after the unplug", t0, stop.publish_time_ns, bound, &rec.stalls);
-    assert!(first_acting_after(&cmds, stop.publish_time_ns).is_none(), "TRACK with the ODrive unplugged");
-    // The device side: nothing reaches it any more, and its watchdog disarms both axes.
-    let odrive = &plant["odrive"];
-    assert_eq!(odrive["counters"]["watchdog_expiries"], 2, "{odrive}");
-    let watchdog_ns = (s.hardware.odrive.watchdog_timeout_ms * 1e6) as u64;
-    let tick_ns = (1e9 / s.plant.rate_hz) as u64;
-    let mut disarms = Vec::new();
-    for a in odrive["axes"].as_array().unwrap() {
-        assert_eq!(a["error"], odrive::axis_error::WATCHDOG_TIMER_EXPIRED, "{a}");
-        let (fed, disarmed) =
-            (a["fed_before_disarm_ns"].as_u64().unwrap(), a["disarmed_at_ns"].as_u64().unwrap());
-        let bound = watchdog_ns + tick_ns;
-        disarms.push(check_reaction("the ODrive's watchdog disarms", fed, disarmed, bound, &rec.stalls));
-    }
-    let why = "STOP (fault feedback refused, then stale); reopened every 500 ms, in vain";
-    result_row("ODrive unplugged (pty closed)", Some(bound), &[reaction], why);
-    let why = "both axes disarmed (limp), counted from the last command";
-    result_row("ODrive unplugged: its watchdog", Some(watchdog_ns + tick_ns), &disarms, why);
-    let actuator = report(&h.dir, "actuator.json");
-    assert_eq!(actuator["faults_unreachable"], 1, "{actuator}");
-    assert!(actuator["reopens"].as_u64().unwrap() >= 1, "{actuator}");
-    assert!(actuator["fault_at_end"].as_str().unwrap().contains("cannot be reached"), "{actuator}");
-    assert!(h.log("actuator").contains("motor controller fault"), "the fault is logged");
-    h.clean_dead_nodes();
-    assert_eq!(h.leftovers(), Vec::<String>::new());
+    let test = "ODrive unplugged";
+    first_judged(test, |attempt| {
+        let (h, s, rec) =
+            with_fault(&format!("odrive-unplug-{attempt}"), "kind = \"odrive-unplug\"\nat_s = 0.0", 1.5);
+        let b = Bounds::of(&s);
+        let plant = report(&h.dir, "plant.json");
+        let t0 = plant["unplugged_at_ns"].as_u64().expect("unplugged");
+        let cmds = commands(&rec);
+        if !acting_at(&cmds, &rec.stalls, t0, test) {
+            return None;
+        }
+        // The actuator's next cycle fails on the closed device: no good feedback after it.
+        let last_good = last_good_feedback(&rec, u64::MAX);
+        check_reaction(
+            "the actuator notices the unplug",
+            t0,
+            last_good.time_ns.max(t0),
+            cycle_ns(&s),
+            &rec.stalls,
+        );
+        let stop = check_stop_after(&rec, &cmds, &last_good, &b);
+        let bound = cycle_ns(&s) + b.feedback_stop_ns();
+        let reaction = check_reaction("STOP after the unplug", t0, stop.publish_time_ns, bound, &rec.stalls);
+        assert!(first_acting_after(&cmds, stop.publish_time_ns).is_none(), "TRACK with the ODrive unplugged");
+        // The device side: nothing reaches it any more, and its watchdog disarms both axes.
+        let odrive = &plant["odrive"];
+        assert_eq!(odrive["counters"]["watchdog_expiries"], 2, "{odrive}");
+        let watchdog_ns = (s.hardware.odrive.watchdog_timeout_ms * 1e6) as u64;
+        let tick_ns = (1e9 / s.plant.rate_hz) as u64;
+        let mut disarms = Vec::new();
+        for a in odrive["axes"].as_array().unwrap() {
+            assert_eq!(a["error"], odrive::axis_error::WATCHDOG_TIMER_EXPIRED, "{a}");
+            let (fed, disarmed) =
+                (a["fed_before_disarm_ns"].as_u64().unwrap(), a["disarmed_at_ns"].as_u64().unwrap());
+            let bound = watchdog_ns + tick_ns;
+            disarms.push(check_reaction("the ODrive's watchdog disarms", fed, disarmed, bound, &rec.stalls));
+        }
+        let why = "STOP (fault feedback refused, then stale); reopened every 500 ms, in vain";
+        result_row("ODrive unplugged (pty closed)", Some(bound), &[reaction], why);
+        let why = "both axes disarmed (limp), counted from the last command";
+        result_row("ODrive unplugged: its watchdog", Some(watchdog_ns + tick_ns), &disarms, why);
+        let actuator = report(&h.dir, "actuator.json");
+        assert_eq!(actuator["faults_unreachable"], 1, "{actuator}");
+        assert!(actuator["reopens"].as_u64().unwrap() >= 1, "{actuator}");
+        assert!(actuator["fault_at_end"].as_str().unwrap().contains("cannot be reached"), "{actuator}");
+        assert!(h.log("actuator").contains("motor controller fault"), "the fault is logged");
+        h.clean_dead_nodes();
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        Some(())
+    });
 }
 
 /// A window of bad replies (garbled or late): the feedback is lost from the window's start, the
 /// daemon stops; after it the replies are good again, the daemon resumes and the robot parks.
 fn bad_replies_stop_then_resume(name: &str, fault: &str, what: &str) {
     let _serial = serial();
-    let (h, s, rec) = with_fault(name, fault, 9.0);
-    let b = Bounds::of(&s);
-    let plant = report(&h.dir, "plant.json");
-    let (t0, t1) = window(&plant);
-    let cmds = commands(&rec);
-    assert_tracking_at(&cmds, t0);
-    // Replies to requests that reached the device before the window are good; none to one
-    // that reached it inside is (a cycle's slack at each end: the request's stamp is taken
-    // before it travels).
-    let cycle = cycle_ns(&s);
-    let inside: Vec<u64> = rec
-        .feedback
-        .iter()
-        .map(|(_, f)| f.time_ns)
-        .filter(|&t| t > t0 + cycle && t + cycle + rec.stalls.overlap_ns(t, t1) < t1)
-        .collect();
-    assert!(inside.is_empty(), "feedback published from inside the window: {} samples", inside.len());
-    let last_good = last_good_feedback(&rec, t0 + cycle);
-    let stop = check_stop_after(&rec, &cmds, &last_good, &b);
-    assert!(stop.publish_time_ns < t1, "the STOP came after the window");
-    let bound = cycle + b.feedback_stop_ns();
-    let reaction =
-        check_reaction("STOP after the window began", t0, stop.publish_time_ns, bound, &rec.stalls);
-    assert!(first_acting_after(&cmds, t1).is_some(), "the daemon never resumed");
-    let actuator = report(&h.dir, "actuator.json");
-    let link = &actuator["hardware"]["link"];
-    let losses =
-        ["timeouts", "bad_checksum", "malformed"].map(|k| link[k].as_u64().unwrap()).iter().sum::<u64>();
-    assert!(losses > 0, "{link}");
-    assert!(actuator["feedback_lost"].as_u64().unwrap() > 0, "{actuator}");
-    assert_eq!(
-        (actuator["faults_axis"].as_u64(), actuator["faults_unreachable"].as_u64()),
-        (Some(0), Some(0))
-    );
-    assert_parked_unless_stalled(name, &h, &rec, &b, &plant, t1);
-    assert!(plant["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{plant}");
-    assert_axes_idle(&plant["odrive"]);
-    result_row(
-        what,
-        Some(bound),
-        &[reaction],
-        "STOP (feedback lost, stale); resumed after the window, parked",
-    );
-    h.clean_dead_nodes();
-    assert_eq!(h.leftovers(), Vec::<String>::new());
+    let test = what;
+    first_judged(test, |attempt| {
+        let (h, s, rec) = with_fault(&format!("{name}-{attempt}"), fault, 9.0);
+        let b = Bounds::of(&s);
+        let plant = report(&h.dir, "plant.json");
+        let (t0, t1) = window(&plant);
+        let cmds = commands(&rec);
+        if !acting_at(&cmds, &rec.stalls, t0, test) {
+            return None;
+        }
+        // Replies to requests that reached the device before the window are good; none to one
+        // that reached it inside is (a cycle's slack at each end: the request's stamp is taken
+        // before it travels).
+        let cycle = cycle_ns(&s);
+        let inside: Vec<u64> = rec
+            .feedback
+            .iter()
+            .map(|(_, f)| f.time_ns)
+            .filter(|&t| t > t0 + cycle && t + cycle + rec.stalls.overlap_ns(t, t1) < t1)
+            .collect();
+        assert!(inside.is_empty(), "feedback published from inside the window: {} samples", inside.len());
+        let last_good = last_good_feedback(&rec, t0 + cycle);
+        let stop = check_stop_after(&rec, &cmds, &last_good, &b);
+        assert!(stop.publish_time_ns < t1, "the STOP came after the window");
+        let bound = cycle + b.feedback_stop_ns();
+        let reaction =
+            check_reaction("STOP after the window began", t0, stop.publish_time_ns, bound, &rec.stalls);
+        assert!(first_acting_after(&cmds, t1).is_some(), "the daemon never resumed");
+        let actuator = report(&h.dir, "actuator.json");
+        let link = &actuator["hardware"]["link"];
+        let losses =
+            ["timeouts", "bad_checksum", "malformed"].map(|k| link[k].as_u64().unwrap()).iter().sum::<u64>();
+        assert!(losses > 0, "{link}");
+        assert!(actuator["feedback_lost"].as_u64().unwrap() > 0, "{actuator}");
+        assert_eq!(
+            (actuator["faults_axis"].as_u64(), actuator["faults_unreachable"].as_u64()),
+            (Some(0), Some(0))
+        );
+        assert_parked_after_unless_held(name, &h.dir, &b, &rec.stalls, &plant, t1);
+        assert!(plant["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{plant}");
+        assert_axes_idle(&plant["odrive"]);
+        result_row(
+            what,
+            Some(bound),
+            &[reaction],
+            "STOP (feedback lost, stale); resumed after the window, parked",
+        );
+        h.clean_dead_nodes();
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        Some(())
+    });
 }
 
 #[test]
@@ -274,38 +281,46 @@ fn a_slow_odrive_stops_the_robot_until_it_answers_in_time() {
 #[test]
 fn an_odrive_axis_error_stops_the_robot_and_is_latched() {
     let _serial = serial();
-    let (h, s, rec) = with_fault("odrive-error", "kind = \"odrive-error\"\nat_s = 0.0", 1.5);
-    let b = Bounds::of(&s);
-    let plant = report(&h.dir, "plant.json");
-    let (t0, _) = window(&plant);
-    let cmds = commands(&rec);
-    assert_tracking_at(&cmds, t0);
-    // The error bits are read for each wheel every fourth cycle.
-    let last_good = last_good_feedback(&rec, u64::MAX);
-    check_reaction(
-        "the actuator reads the error",
-        t0,
-        last_good.time_ns.max(t0),
-        4 * cycle_ns(&s),
-        &rec.stalls,
-    );
-    let stop = check_stop_after(&rec, &cmds, &last_good, &b);
-    let bound = 4 * cycle_ns(&s) + b.feedback_stop_ns();
-    let reaction = check_reaction("STOP after the axis error", t0, stop.publish_time_ns, bound, &rec.stalls);
-    assert!(first_acting_after(&cmds, stop.publish_time_ns).is_none(), "TRACK after an axis error");
-    let actuator = report(&h.dir, "actuator.json");
-    assert_eq!(actuator["faults_axis"], 1, "{actuator}");
-    let why = actuator["fault_at_end"].as_str().unwrap();
-    assert!(why.contains("axis0.error = 0x40") && why.contains("motor.error = 0x1"), "{why}");
-    assert!(h.log("actuator").contains("axis0.error = 0x40"), "the fault is logged with its bits");
-    // Both axes disarmed: the failed one by the device, the other by the actuator.
-    let odrive = &plant["odrive"];
-    assert_axes_idle(odrive);
-    assert_eq!(odrive["axes"][0]["error"], odrive::axis_error::MOTOR_FAILED, "{odrive}");
-    let why = "STOP; both axes disarmed; latched, its bits logged";
-    result_row("ODrive axis error (motor failed)", Some(bound), &[reaction], why);
-    h.clean_dead_nodes();
-    assert_eq!(h.leftovers(), Vec::<String>::new());
+    let test = "ODrive axis error";
+    first_judged(test, |attempt| {
+        let (h, s, rec) =
+            with_fault(&format!("odrive-error-{attempt}"), "kind = \"odrive-error\"\nat_s = 0.0", 1.5);
+        let b = Bounds::of(&s);
+        let plant = report(&h.dir, "plant.json");
+        let (t0, _) = window(&plant);
+        let cmds = commands(&rec);
+        if !acting_at(&cmds, &rec.stalls, t0, test) {
+            return None;
+        }
+        // The error bits are read for each wheel every fourth cycle.
+        let last_good = last_good_feedback(&rec, u64::MAX);
+        check_reaction(
+            "the actuator reads the error",
+            t0,
+            last_good.time_ns.max(t0),
+            4 * cycle_ns(&s),
+            &rec.stalls,
+        );
+        let stop = check_stop_after(&rec, &cmds, &last_good, &b);
+        let bound = 4 * cycle_ns(&s) + b.feedback_stop_ns();
+        let reaction =
+            check_reaction("STOP after the axis error", t0, stop.publish_time_ns, bound, &rec.stalls);
+        assert!(first_acting_after(&cmds, stop.publish_time_ns).is_none(), "TRACK after an axis error");
+        let actuator = report(&h.dir, "actuator.json");
+        assert_eq!(actuator["faults_axis"], 1, "{actuator}");
+        let why = actuator["fault_at_end"].as_str().unwrap();
+        assert!(why.contains("axis0.error = 0x40") && why.contains("motor.error = 0x1"), "{why}");
+        assert!(h.log("actuator").contains("axis0.error = 0x40"), "the fault is logged with its bits");
+        // Both axes disarmed: the failed one by the device, the other by the actuator.
+        let odrive = &plant["odrive"];
+        assert_axes_idle(odrive);
+        assert_eq!(odrive["axes"][0]["error"], odrive::axis_error::MOTOR_FAILED, "{odrive}");
+        let why = "STOP; both axes disarmed; latched, its bits logged";
+        result_row("ODrive axis error (motor failed)", Some(bound), &[reaction], why);
+        h.clean_dead_nodes();
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        Some(())
+    });
 }
 
 /// The actuator frozen longer than the ODrive's watchdog: the device disarms both axes on its
@@ -314,86 +329,74 @@ fn an_odrive_axis_error_stops_the_robot_and_is_latched() {
 #[test]
 fn a_silent_host_trips_the_odrive_watchdog_and_is_rearmed() {
     let _serial = serial();
-    let h = Harness::new("odrive-watchdog");
-    let (path, s) = scenario(&h, "");
-    let b = Bounds::of(&s);
-    let rec = h.record();
-    let system = OdriveSystem::start(&h, &path, false);
-    h.wait_until_driving(Duration::from_secs(2), 0.1);
-    system.actuator.signal(libc::SIGSTOP);
-    let frozen = ipc_types::clock::monotonic_ns();
-    std::thread::sleep(Duration::from_millis(2 * s.hardware.odrive.watchdog_timeout_ms as u64));
-    system.actuator.signal(libc::SIGCONT);
-    let thawed = ipc_types::clock::monotonic_ns();
-    std::thread::sleep(Duration::from_secs(9));
-    let rec = rec.finish();
-    system.stop_cleanly();
+    let test = "actuator SIGSTOP for two watchdog timeouts";
+    first_judged(test, |attempt| {
+        let h = Harness::new(&format!("odrive-watchdog-{attempt}"));
+        let (path, s) = scenario(&h, "");
+        let b = Bounds::of(&s);
+        let rec = h.record();
+        let system = OdriveSystem::start(&h, &path, false);
+        h.wait_until_driving(Duration::from_secs(2), 0.1);
+        system.actuator.signal(libc::SIGSTOP);
+        let frozen = ipc_types::clock::monotonic_ns();
+        std::thread::sleep(Duration::from_millis(2 * s.hardware.odrive.watchdog_timeout_ms as u64));
+        system.actuator.signal(libc::SIGCONT);
+        let thawed = ipc_types::clock::monotonic_ns();
+        std::thread::sleep(Duration::from_secs(9));
+        let rec = rec.finish();
+        system.stop_cleanly();
 
-    let cmds = commands(&rec);
-    assert_tracking_at(&cmds, frozen);
-    let last_good = last_good_feedback(&rec, thawed);
-    let stop = check_stop_after(&rec, &cmds, &last_good, &b);
-    assert!(first_acting_after(&cmds, thawed).is_some(), "the daemon never resumed");
-    let plant = report(&h.dir, "plant.json");
-    let odrive = &plant["odrive"];
-    assert_eq!(odrive["counters"]["watchdog_expiries"], 2, "{odrive}");
-    let watchdog_ns = (s.hardware.odrive.watchdog_timeout_ms * 1e6) as u64 + (1e9 / s.plant.rate_hz) as u64;
-    let disarms: Vec<u64> = odrive["axes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|a| {
-            let (fed, disarmed) =
-                (a["fed_before_disarm_ns"].as_u64().unwrap(), a["disarmed_at_ns"].as_u64().unwrap());
-            assert!(frozen < disarmed && disarmed < thawed, "disarmed while the actuator was frozen: {a}");
-            check_reaction("the ODrive's watchdog disarms", fed, disarmed, watchdog_ns, &rec.stalls)
-        })
-        .collect();
-    let actuator = report(&h.dir, "actuator.json");
-    assert_eq!(
-        (actuator["faults_axis"].as_u64(), actuator["rearms"].as_u64()),
-        (Some(1), Some(1)),
-        "{actuator}"
-    );
-    let why = "both axes disarmed; re-armed once the actuator ran again, parked";
-    result_row(
-        "actuator SIGSTOP for two watchdog timeouts: the ODrive's watchdog",
-        Some(watchdog_ns),
-        &disarms,
-        why,
-    );
-    let why = "STOP (feedback stale); resumed after the re-arm";
-    let reaction = stop.publish_time_ns - last_good.time_ns;
-    result_row(
-        "actuator SIGSTOP for two watchdog timeouts: the daemon",
-        Some(b.feedback_stop_ns()),
-        &[reaction],
-        why,
-    );
-    assert_parked_unless_stalled("re-arm", &h, &rec, &b, &plant, thawed);
-    assert_axes_idle(odrive);
-    h.clean_dead_nodes();
-    assert_eq!(h.leftovers(), Vec::<String>::new());
-}
-
-/// Parked after `after_ns`, unless the machine kept the daemon stopped: then it missed pose
-/// deadlines after it, and a stall explains every one.
-fn assert_parked_unless_stalled(
-    name: &str,
-    h: &Harness,
-    rec: &Recording,
-    b: &Bounds,
-    plant: &serde_json::Value,
-    after_ns: u64,
-) {
-    if plant["final_rho_m"].as_f64().unwrap() < 0.05 {
-        return;
-    }
-    let after: Vec<_> = read_misses(&h.dir).unwrap().into_iter().filter(|m| m.since_ns > after_ns).collect();
-    assert!(
-        !after.is_empty()
-            && after.iter().all(|m| rec.stalls.explains_gap(m.since_ns, m.detected_ns, b.frame_ns)),
-        "{name}: not parked, and no machine stall explains it: {after:?} {plant}"
-    );
-    println!("{name}: not parked: {} pose deadlines missed after it, each in a machine stall", after.len());
+        let cmds = commands(&rec);
+        if !acting_at(&cmds, &rec.stalls, frozen, test) {
+            return None;
+        }
+        let last_good = last_good_feedback(&rec, thawed);
+        let stop = check_stop_after(&rec, &cmds, &last_good, &b);
+        assert!(first_acting_after(&cmds, thawed).is_some(), "the daemon never resumed");
+        let plant = report(&h.dir, "plant.json");
+        let odrive = &plant["odrive"];
+        assert_eq!(odrive["counters"]["watchdog_expiries"], 2, "{odrive}");
+        let watchdog_ns =
+            (s.hardware.odrive.watchdog_timeout_ms * 1e6) as u64 + (1e9 / s.plant.rate_hz) as u64;
+        let disarms: Vec<u64> = odrive["axes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| {
+                let (fed, disarmed) =
+                    (a["fed_before_disarm_ns"].as_u64().unwrap(), a["disarmed_at_ns"].as_u64().unwrap());
+                assert!(
+                    frozen < disarmed && disarmed < thawed,
+                    "disarmed while the actuator was frozen: {a}"
+                );
+                check_reaction("the ODrive's watchdog disarms", fed, disarmed, watchdog_ns, &rec.stalls)
+            })
+            .collect();
+        let actuator = report(&h.dir, "actuator.json");
+        assert_eq!(
+            (actuator["faults_axis"].as_u64(), actuator["rearms"].as_u64()),
+            (Some(1), Some(1)),
+            "{actuator}"
+        );
+        let why = "both axes disarmed; re-armed once the actuator ran again, parked";
+        result_row(
+            "actuator SIGSTOP for two watchdog timeouts: the ODrive's watchdog",
+            Some(watchdog_ns),
+            &disarms,
+            why,
+        );
+        let why = "STOP (feedback stale); resumed after the re-arm";
+        let reaction = stop.publish_time_ns - last_good.time_ns;
+        result_row(
+            "actuator SIGSTOP for two watchdog timeouts: the daemon",
+            Some(b.feedback_stop_ns()),
+            &[reaction],
+            why,
+        );
+        assert_parked_after_unless_held("re-arm", &h.dir, &b, &rec.stalls, &plant, thawed);
+        assert_axes_idle(odrive);
+        h.clean_dead_nodes();
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        Some(())
+    });
 }

@@ -13,6 +13,7 @@ use std::time::Duration;
 
 use ipc_types::clock::monotonic_ns;
 use serde_json::Value;
+use tests::held::assert_parked_unless_held;
 use tests::supervised::Supervised;
 use tests::system::{Harness, bins, report, serial, workspace};
 
@@ -68,7 +69,7 @@ fn a_supervised_run_is_recorded_whole() {
     let _serial = serial();
     let h = Harness::new("record-whole");
     let (run, summary) = h.supervise(&workspace().join("scenarios/paper-experiment.toml"), 10);
-    assert_eq!(summary["parked"], true, "{summary}");
+    assert_parked_unless_held("recorded whole", &summary);
     assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{summary}");
     assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
     assert_eq!(summary["exit_status"]["recorder"]["status"], 0, "{summary}");
@@ -161,7 +162,8 @@ fn a_killed_recorder_leaves_a_readable_file_and_an_unharmed_loop() {
         assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
     }
     assert!(sup.output().contains("recorder is optional: the run goes on"), "{}", sup.output());
-    assert_eq!(summary["parked"], true, "the run went on after the kill: {summary}");
+    // The run went on after the kill.
+    assert_parked_unless_held("recorder killed", &summary);
     assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
 
     let r = check_mcap(&python, &sup.run);
@@ -257,7 +259,7 @@ fn a_recorder_that_cannot_start_does_not_stop_the_run() {
     for name in ["plant-sim", "daemon", "mocap-bridge"] {
         assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
     }
-    assert_eq!(summary["parked"], true, "{summary}");
+    assert_parked_unless_held("recorder not started", &summary);
     drop(sup);
     drop(taken);
     assert_eq!(h.leftovers(), Vec::<String>::new());

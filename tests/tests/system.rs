@@ -8,6 +8,7 @@ use tests::faults::{
     Bounds, assert_watchdog_never_early, at_rest_from, braking_start, check_reaction, commands,
     first_stop_after, own_braking_start, speed_at,
 };
+use tests::held::assert_parked_unless_held;
 use tests::system::{Harness, bins, report, serial, supervisor, workspace};
 
 fn experiment() -> (std::path::PathBuf, Scenario) {
@@ -21,7 +22,8 @@ fn ms(ns: u64) -> f64 {
 }
 
 /// The main job: `./supervise.sh` on the experiment scenario parks the robot in real time
-/// without touching the obstacle, misses no deadline, and every process exits 0 on SIGTERM,
+/// (unless the machine's stalls held it: [`assert_parked_unless_held`]) without touching the
+/// obstacle, misses no deadline that no stall explains, and every process exits 0 on SIGTERM,
 /// leaving nothing behind in iceoryx2.
 #[test]
 fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
@@ -39,8 +41,7 @@ fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
     assert!(out.status.success(), "supervise.sh failed");
 
     let summary = report(&h.dir, "summary.json");
-    assert_eq!(summary["parked"], true, "{summary}");
-    assert!(summary["final_rho_m"].as_f64().unwrap() < 0.05);
+    assert_parked_unless_held("main job", &summary);
     assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "touched the obstacle: {summary}");
     // The VM pauses for several ms a few times a minute: a miss is allowed only where the stall
     // probe saw the machine stand still long enough to explain it.

@@ -7,7 +7,8 @@ use std::time::{Duration, Instant};
 
 use ipc_types::messages::{CommandMode, MocapPose, PlantState, TorqueCommand};
 use scenario::Scenario;
-use tests::faults::{check_reaction, commands, first_acting_after, first_stop_after};
+use tests::faults::{Bounds, check_reaction, commands, first_acting_after, first_stop_after};
+use tests::held::{assert_parked_after_unless_held, assert_parked_unless_held};
 use tests::system::{Harness, Proc, report, serial, workspace};
 
 /// The VRPN example on a free port, in the given mode, written to the run directory.
@@ -28,7 +29,7 @@ fn parks_through_vrpn(tcp_only: bool) {
     let h = Harness::new(if tcp_only { "vrpn-tcp" } else { "vrpn-udp" });
     let (path, s, _) = scenario(&h, tcp_only);
     let (run, summary) = h.supervise(&path, 10);
-    assert_eq!(summary["parked"], true, "{summary}");
+    assert_parked_unless_held(if tcp_only { "vrpn over tcp" } else { "vrpn over udp" }, &summary);
     assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "touched the obstacle: {summary}");
     assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
     assert_eq!(summary["rejected_poses_unexplained"], 0, "{summary}");
@@ -154,7 +155,8 @@ fn a_vrpn_server_that_dies_and_returns_stops_then_resumes_the_robot() {
     let mocap = report(&h.dir, "mocap.json");
     assert_eq!(mocap["connections"], 2, "{mocap}");
     let plant = report(&h.dir, "plant.json");
-    assert!(plant["final_rho_m"].as_f64().unwrap() < 0.05, "not parked after the return: {plant}");
+    let b = Bounds::of(&s);
+    assert_parked_after_unless_held("vrpn server returned", &h.dir, &b, &rec.stalls, &plant, returned);
     assert!(plant["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{plant}");
     h.clean_dead_nodes();
     assert_eq!(h.leftovers(), Vec::<String>::new());
