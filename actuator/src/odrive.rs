@@ -15,6 +15,11 @@ use crate::hardware::{CycleError, Fault, MotorController, SetupError};
 /// Opens the link (again).
 pub type Opener<L> = Box<dyn FnMut() -> Result<L, String>>;
 
+/// How long a reply may take while the actuator starts (the cycle's own `reply_timeout_ms` is
+/// for the real-time loop): an ODrive at 115200 baud answers in about a millisecond, and a dead
+/// link still fails start-up within a second (a few reads, each retried).
+const START_UP_REPLY_TIMEOUT: Duration = Duration::from_millis(100);
+
 pub struct OdriveController<L> {
     host: Option<Host<L>>,
     open: Opener<L>,
@@ -85,6 +90,19 @@ impl<L: Link> OdriveController<L> {
             }
         }
         Err(format!("reading {property}: {}", last.expect("three attempts")))
+    }
+
+    /// The firmware checked, a dead host's watchdog error cleared, both axes armed.
+    fn start_up(&mut self) -> Result<(), SetupError> {
+        let major: u32 = self.read("fw_version_major")?;
+        let minor: u32 = self.read("fw_version_minor")?;
+        if (major, minor) != (0, 5) {
+            // 0.4 took current in amperes on `c`; 0.6 changed the ASCII properties.
+            return Err(format!("firmware {major}.{minor}: this driver speaks firmware 0.5.x"));
+        }
+        // A watchdog error is left by a host that died (that is what the watchdog is for).
+        self.clear_watchdog_errors()?;
+        self.arm()
     }
 
     /// Writes a property and reads it back: the ODrive answers a bad write only sometimes.
@@ -239,15 +257,15 @@ impl<L: Link> OdriveController<L> {
 
 impl<L: Link> MotorController for OdriveController<L> {
     fn activate(&mut self) -> Result<(), SetupError> {
-        let major: u32 = self.read("fw_version_major")?;
-        let minor: u32 = self.read("fw_version_minor")?;
-        if (major, minor) != (0, 5) {
-            // 0.4 took current in amperes on `c`; 0.6 changed the ASCII properties.
-            return Err(format!("firmware {major}.{minor}: this driver speaks firmware 0.5.x"));
+        // Start-up is not real-time: a reply may take a paused machine's while (seen: three
+        // replies each later than the cycle's 2 ms on a VM that stood still half the time).
+        self.connect()?.set_reply_timeout(START_UP_REPLY_TIMEOUT);
+        let armed = self.start_up();
+        let cycle = Duration::from_secs_f64(self.config.reply_timeout_ms * 1e-3);
+        if let Some(host) = self.host.as_mut() {
+            host.set_reply_timeout(cycle);
         }
-        // A watchdog error is left by a host that died (that is what the watchdog is for).
-        self.clear_watchdog_errors()?;
-        self.arm()
+        armed
     }
 
     fn write(&mut self, torques: Torques) -> Result<(), CycleError> {

@@ -114,6 +114,11 @@ impl<L: Link> Host<L> {
         }
     }
 
+    /// How long a reply may take from now on.
+    pub fn set_reply_timeout(&mut self, reply_timeout: Duration) {
+        self.timeout = reply_timeout;
+    }
+
     /// Bounds every wait until `deadline` (`None`: only the reply timeouts bound them); a
     /// request that cannot be answered by then fails as a timeout.
     pub fn set_deadline(&mut self, deadline: Option<Instant>) {

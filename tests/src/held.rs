@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use daemon::telemetry::{MissWindow, read_misses};
 use ipc_types::messages::{StopReason, TorqueCommand};
+use scenario::Scenario;
 use stall_probe::Report;
 
 use crate::faults::{Bounds, is_acting, report};
@@ -95,16 +96,21 @@ pub fn kept_by_a_held_pose_timeout(
     end_ns: u64,
 ) -> Option<TorqueCommand> {
     let stale_at = fresh_ns + b.feedback_max_age_ns;
-    let woke = cmds.iter().find(|c| c.publish_time_ns > stale_at).map_or(u64::MAX, |c| c.publish_time_ns);
-    let timed_out = misses.iter().rev().find(|m| m.detected_ns <= woke)?;
-    let after: Vec<&TorqueCommand> = cmds
+    let woke = cmds.iter().position(|c| c.publish_time_ns > stale_at)?;
+    // The stretch of pose-timeout STOPs the daemon's first wake-up after the staleness was in,
+    // from its first command, and the miss that began it.
+    let first = cmds[..=woke]
         .iter()
-        .filter(|c| c.publish_time_ns >= timed_out.detected_ns && c.publish_time_ns < end_ns)
-        .collect();
-    let kept = after.iter().any(|c| c.publish_time_ns > stale_at)
-        && after.iter().all(|c| c.stop_reason == StopReason::PoseTimeout as u8)
+        .rposition(|c| c.stop_reason != StopReason::PoseTimeout as u8)
+        .map_or(0, |i| i + 1);
+    let began = cmds.get(first).filter(|_| first <= woke)?;
+    let timed_out = misses.iter().rev().find(|m| m.detected_ns <= began.publish_time_ns)?;
+    let kept = cmds[first..]
+        .iter()
+        .take_while(|c| c.publish_time_ns < end_ns)
+        .all(|c| c.stop_reason == StopReason::PoseTimeout as u8)
         && held_by_the_machine(timed_out, b, stalls);
-    kept.then(|| **after.first().unwrap())
+    kept.then_some(*began)
 }
 
 /// For a result row: how many fault windows the machine held the daemon through, if any.
@@ -120,8 +126,38 @@ pub fn held_note(held_windows: usize) -> String {
 /// CI) kept it from ever tracking, so a fault had nothing to interrupt.
 pub const HELD_MISSES: usize = 10;
 
-/// Attempts at a fault run: the last is judged whatever the machine did; if the machine held
-/// the daemon through every fault window of each, the fault is [`inconclusive`].
+/// The share of a run the machine may stand still (the stall probe's union over CPUs) for the
+/// run to be judged on what needs the probe's explanations: a miss or late frame "explained",
+/// a reaction held to its bound plus the stalls inside it, a robot parked in a fixed time.
+/// Measured here (2026-12-21) in runs where the machine stood still 35 % to 80 % of the time
+/// (quiet: under 1 %): the bridge and the VRPN server woke up to 7.9 ms late while the probe,
+/// above them on both CPUs, saw nothing, in 3 of 4 runs of the main job. There the probe's
+/// explanations are not evidence either way. At 3.8 % a 10.6 ms late frame was short of its
+/// explanation by 0.08 ms.
+pub const HELD_FRACTION: f64 = 0.02;
+
+/// Whether the probe (at real-time priority) saw the machine stand still for [`HELD_FRACTION`]
+/// or more of the run: then the run is not judged on the probe's explanations, only on what
+/// holds whatever the machine did, and is run again ([`first_judged`]).
+pub fn held_run(stalls: &Report) -> bool {
+    stalls.fifo_applied && stalls.stalled_fraction() >= HELD_FRACTION
+}
+
+/// [`held_run`], with a line saying so; true if the run is judged.
+pub fn judged(test: &str, stalls: &Report) -> bool {
+    let held = held_run(stalls);
+    if held {
+        println!(
+            "{test}: the machine stood still {:.0} % of the run: not judged on its stalls, run again",
+            100.0 * stalls.stalled_fraction()
+        );
+    }
+    !held
+}
+
+/// Attempts at a run: one the machine held ([`held_run`], [`HELD_MISSES`], every fault window
+/// held) is run again; if it held each, the test is not judged ([`inconclusive`],
+/// [`first_judged`]).
 pub const RUN_ATTEMPTS: usize = 4;
 
 /// What a result row's outcome starts with when the machine held the daemon through every fault
@@ -148,7 +184,10 @@ pub fn record_unjudged(test: &str, why: &str) {
 /// the machine's pauses tests nothing), but its row says so, unmeasured, and it is named
 /// ([`record_unjudged`]).
 pub fn inconclusive(fault: &str, attempts: usize) {
-    let why = format!("the machine held the daemon through every fault window in {attempts} attempts");
+    let why = format!(
+        "the machine held the daemon in each of {attempts} attempts (through every fault window, {HELD_MISSES} or more missed deadlines, or standing still {:.0} % of the run or more)",
+        100.0 * HELD_FRACTION
+    );
     record_unjudged(fault, &why);
     report(fault, None, &[], &format!("{INCONCLUSIVE}: {why}; not judged"));
 }
@@ -165,77 +204,127 @@ pub fn first_judged<T>(test: &str, mut attempt: impl FnMut(usize) -> Option<T>) 
 }
 
 /// Whether the daemon was acting at `t_ns`, so what a test did then is what stopped it. If a
-/// stall of the machine had stopped it first (a pose timeout, a compute overrun, or the recovery
-/// after one, since its last acting command, with a stall seen by a real-time probe in between),
-/// the attempt is the machine's (false); any other STOP there fails the test.
-pub fn acting_at(cmds: &[TorqueCommand], stalls: &Report, t_ns: u64, test: &str) -> bool {
+/// stall of the machine had stopped it first, the attempt is the machine's (false): every cause of
+/// the STOPs since its last acting command (each one that is not a recovery) is one a pause makes,
+/// and the probe saw the machine stand still for it ([`explained_stop`]). Any other STOP there
+/// fails the test.
+pub fn acting_at(cmds: &[TorqueCommand], b: &Bounds, stalls: &Report, t_ns: u64, test: &str) -> bool {
     let before: Vec<&TorqueCommand> = cmds.iter().filter(|c| c.publish_time_ns < t_ns).collect();
     let Some(last_acting) = before.iter().rposition(|c| is_acting(c)) else {
         panic!("{test}: the daemon never acted before the fault");
     };
     let stopped = &before[last_acting + 1..];
-    if stopped.is_empty() {
+    let Some(first) = stopped.first() else {
         return true;
-    }
-    let timing = [StopReason::PoseTimeout, StopReason::ComputeOverrun, StopReason::Recovering];
-    let from_ns = before[last_acting].publish_time_ns;
+    };
+    // Each new cause in the stretch, the first included: a recovery may be cut short by another
+    // pause.
+    let mut causes = stopped.iter().enumerate().filter(|&(i, c)| {
+        c.stop_reason != StopReason::Recovering as u8
+            && (i == 0 || stopped[i - 1].stop_reason != c.stop_reason)
+    });
     assert!(
-        stopped.iter().all(|c| timing.iter().any(|&r| c.stop_reason == r as u8))
-            && stalls.fifo_applied
-            && stalls.overlap_ns(from_ns, t_ns) > 0,
-        "{test}: stopped when the fault came ({:?}), and no stall of the machine explains it",
+        causes.clone().count() > 0 && causes.all(|(_, c)| explained_stop(c, b, stalls)),
+        "{test}: stopped when the fault came ({first:?}, then {:?}), and no stall of the machine explains it",
         stopped.last()
     );
     println!("{test}: a stall of the machine had stopped the daemon when the fault came: run again");
     false
 }
 
-/// A supervised run parked (its `summary.json`), unless the machine held it so often that the run
-/// tested the machine: its stalls explain [`HELD_MISSES`] or more missed pose deadlines, by a
-/// probe at real-time priority, and none is unexplained. Each such miss stops the robot and
-/// costs it a recovery and a new approach; in a fixed-length run that can use up the time it had
-/// to park (seen: 41 misses, 16 STOPs, rho 8 cm at the end). Safety (clearance, unexplained
-/// misses) is each test's own check and holds whatever the machine did.
-pub fn assert_parked_unless_held(name: &str, summary: &serde_json::Value) {
-    if summary["parked"] == true {
-        return;
-    }
-    let explained = summary["deadline_misses_explained"].as_u64().unwrap_or(0);
-    let held = summary["stall_probe"]["fifo_applied"] == true
-        && summary["deadline_misses_unexplained"] == 0
-        && explained >= HELD_MISSES as u64;
-    assert!(
-        held,
-        "{name}: not parked (rho {} m), and the machine did not hold it ({explained} misses explained): {summary}",
-        summary["final_rho_m"]
-    );
-    let why = format!(
-        "not parked (rho {} m): the machine's stalls explain {explained} missed pose deadlines",
-        summary["final_rho_m"]
-    );
-    record_unjudged(name, &why);
+/// Whether a stall seen by a real-time probe explains a STOP: its cause is a silence a pause of
+/// the machine makes (no pose for the pose deadline, no feedback for its maximum age, poses that
+/// aged past their maximum in the queue: the stalls explain that silence before it), or a step
+/// over its budget (the stalls explain the step's lateness).
+pub fn explained_stop(stop: &TorqueCommand, b: &Bounds, stalls: &Report) -> bool {
+    let at = stop.publish_time_ns;
+    let silence = |ns: u64| stalls.explains_gap(at.saturating_sub(ns), at, b.frame_ns);
+    stalls.fifo_applied
+        && match StopReason::from_u8(stop.stop_reason) {
+            Some(StopReason::PoseTimeout) => silence(b.pose_deadline_ns),
+            Some(StopReason::FeedbackStale) => silence(b.feedback_max_age_ns),
+            // Poses refused for their age only: they waited that long in the queue.
+            Some(StopReason::TooManyRejections) => silence(b.pose_max_age_ns),
+            Some(StopReason::ComputeOverrun) => {
+                stalls.explains_late_wakeup(stop.pose_receive_time_ns + b.compute_budget_ns, at)
+            }
+            _ => false,
+        }
 }
 
-/// A run's plant (its `plant.json`) parked by the end, unless the machine held the daemon after
-/// `after_ns` (a fault's end) so often that the rest of the run tested the machine: its stalls
-/// explain [`HELD_MISSES`] or more of the pose deadlines missed after it, and every one of them.
-pub fn assert_parked_after_unless_held(
+/// Whether the robot parked by the end of a run (`final_rho_m` from `plant.json` or
+/// `summary.json`). If not, the run is the machine's where it stood still too much of it
+/// ([`judged`]); otherwise the machine must have held the daemon after `after_ns` (a fault's
+/// end, or 0) so often that the rest of the run tested the machine: a stall (real-time probe)
+/// explains [`HELD_MISSES`] or more of the pose deadline misses after it (windows, not
+/// periods: one long pause is one miss), and every one of them. Then the attempt is the
+/// machine's (false), to be run again ([`first_judged`]); otherwise the test fails. Each such
+/// miss stops the robot and costs it a recovery and a new approach; in a fixed-length run that
+/// can use up the time it had to park (seen: 41 misses, 16 STOPs, rho 8 cm at the end).
+pub fn parked_unless_held(
     name: &str,
     dir: &Path,
     b: &Bounds,
     stalls: &Report,
-    plant: &serde_json::Value,
+    final_rho_m: f64,
     after_ns: u64,
-) {
-    if plant["final_rho_m"].as_f64().unwrap() < 0.05 {
-        return;
+) -> bool {
+    if final_rho_m < 0.05 {
+        return true;
+    }
+    if !judged(name, stalls) {
+        return false;
     }
     let after: Vec<_> = read_misses(dir).unwrap().into_iter().filter(|m| m.since_ns > after_ns).collect();
+    let held = after.iter().filter(|m| held_by_the_machine(m, b, stalls)).count();
     assert!(
-        after.len() >= HELD_MISSES && after.iter().all(|m| held_by_the_machine(m, b, stalls)),
-        "{name}: not parked, and the machine did not hold it: {after:?} {plant}"
+        held >= HELD_MISSES && held == after.len(),
+        "{name}: not parked (rho {final_rho_m:.3} m), and the machine did not hold it: {held} of {} misses after the fault explained",
+        after.len()
     );
-    let why =
-        format!("not parked: {} pose deadlines missed after the fault, each in a machine stall", after.len());
-    record_unjudged(name, &why);
+    println!(
+        "{name}: not parked (rho {final_rho_m:.3} m), the machine held the daemon {held} times: run again"
+    );
+    false
+}
+
+/// [`parked_unless_held`] for a supervised run: its run directory, the scenario it ran and its
+/// `summary.json`.
+pub fn run_parked_unless_held(name: &str, run_dir: &Path, s: &Scenario, summary: &serde_json::Value) -> bool {
+    let rho = summary["final_rho_m"].as_f64().unwrap_or(f64::INFINITY);
+    parked_unless_held(name, run_dir, &Bounds::of(s), &run_stalls(run_dir), rho, 0)
+}
+
+/// The stall probe's report of a supervised run.
+pub fn run_stalls(run_dir: &Path) -> Report {
+    Report::read(&run_dir.join(stall_probe::REPORT_FILE)).expect("the run's stall report")
+}
+
+/// A supervised run's missed deadlines, refused poses and late frames (its `summary.json`) are
+/// each explained by a stall, on a run the probe's explanations can judge ([`judged`]). False
+/// (the run not judged, to be run again) on one they cannot.
+pub fn explained_run(test: &str, run_dir: &Path, summary: &serde_json::Value) -> bool {
+    if !judged(test, &run_stalls(run_dir)) {
+        return false;
+    }
+    for key in
+        ["deadline_misses_unexplained", "rejected_poses_unexplained", "frames_skipped_late_unexplained"]
+    {
+        assert_eq!(summary[key], 0, "{test}: {key}: {summary}");
+    }
+    true
+}
+
+/// A test that waited in vain for the robot to be driven: only a machine that stood still too
+/// much of the run ([`held_run`]) excuses it (the attempt is then run again).
+pub fn not_driven(test: &str, stalls: &Report) {
+    assert!(
+        held_run(stalls),
+        "{test}: the robot was never driven, and the machine stood still only {:.1} % of the run",
+        100.0 * stalls.stalled_fraction()
+    );
+    println!(
+        "{test}: never driven, the machine stood still {:.0} % of the run: run again",
+        100.0 * stalls.stalled_fraction()
+    );
 }

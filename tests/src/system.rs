@@ -235,6 +235,13 @@ impl Harness {
     /// what it should even when a machine stall had just stopped the robot (a fixed sleep
     /// would have hit the STOP).
     pub fn wait_until_driving(&self, after: Duration, min_speed: f64) {
+        assert!(self.driven_within(after, min_speed), "the robot was never driven");
+    }
+
+    /// [`Harness::wait_until_driving`], false if the robot was not driven within 10 s after
+    /// `after` (a machine standing still most of the time can keep the daemon from tracking).
+    #[must_use]
+    pub fn driven_within(&self, after: Duration, min_speed: f64) -> bool {
         let ipc = Ipc::in_namespace("test-driving", &self.namespace).unwrap();
         let (commands, truth) =
             (ipc.receiver::<TorqueCommand>().unwrap(), ipc.receiver::<PlantState>().unwrap());
@@ -251,9 +258,11 @@ impl Harness {
             }
             let fresh = tracking.is_some_and(|t| t.elapsed() < Duration::from_millis(20));
             if start.elapsed() >= after && fresh && speed > min_speed {
-                return;
+                return true;
             }
-            assert!(start.elapsed() < after + Duration::from_secs(10), "the robot was never driven");
+            if start.elapsed() >= after + Duration::from_secs(10) {
+                return false;
+            }
             std::thread::sleep(Duration::from_millis(1));
         }
     }

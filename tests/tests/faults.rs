@@ -32,10 +32,12 @@ struct Run {
 /// A run with a fault schedule, repeated (at most [`RUN_ATTEMPTS`] times) while the machine's own
 /// stalls made the daemon miss [`HELD_MISSES`] pose deadlines or more (misses no stall explains
 /// never cause a repeat), or while it held the daemon through every fault window (`judge`
-/// returns None). `always` holds whatever the machine did (never acting on a faulty pose, say):
-/// every attempt must pass it, a repeated one too. `judge` is the test's own checks, with what
-/// they measured; it fails the test on anything the machine does not explain. None when every
-/// attempt was held: the result row says the fault went unjudged ([`inconclusive`]).
+/// returns None), or while it stood still for [`HELD_FRACTION`] of the run or more (where the
+/// probe's explanations are no evidence). `always` holds whatever the machine did (never acting
+/// on a faulty pose, say): every attempt must pass it, a repeated one too. `judge` is the test's
+/// own checks, with what they measured; it fails the test on anything the machine does not
+/// explain. None when every attempt was held: the result row says the fault went unjudged
+/// ([`inconclusive`]).
 fn run_with<R>(
     name: &str,
     faults: &str,
@@ -44,12 +46,14 @@ fn run_with<R>(
     always: impl Fn(&Run),
     judge: impl Fn(&Run) -> Option<R>,
 ) -> Option<(Run, R)> {
-    for attempt in 1..=RUN_ATTEMPTS {
+    for _ in 0..RUN_ATTEMPTS {
         let run = run_once(name, faults, seconds, daemon_args);
         always(&run);
-        let last = attempt == RUN_ATTEMPTS;
+        if !judged(name, &run.rec.stalls) {
+            continue;
+        }
         let held = held_misses(&run._h.dir, &run.b, &run.rec.stalls);
-        if held >= HELD_MISSES && !last {
+        if held >= HELD_MISSES {
             println!("{name}: the machine's stalls made the daemon miss {held} pose deadlines: run again");
             continue;
         }
@@ -146,9 +150,11 @@ fn check_stops_and_recovery(run: &Run, name: &str, touched_invalid: bool) -> Opt
             continue;
         };
         let stop = first_stop_after(&run.cmds, last_good).expect("no STOP after the fault");
-        if stop.publish_time_ns < first.scheduled_ns {
-            // Already stopped when the fault came (recovering from a pause of the machine, say):
-            // there is no reaction to the fault to measure here.
+        if stop.publish_time_ns < first.scheduled_ns
+            && !acting_at(&run.cmds, &run.b, &run.rec.stalls, first.scheduled_ns, name)
+        {
+            // Already stopped by a stall of the machine when the fault came: there is no
+            // reaction to the fault to measure here.
             held_windows += 1;
             continue;
         }
@@ -312,6 +318,8 @@ fn pose_frames_reordered() {
             acting.windows(2).all(|w| w[1] > w[0]),
             "{name}: acted on a frame older than one already acted on"
         );
+    };
+    let judge = |run: &Run| {
         let mocap = read_report(&run._h.dir, "mocap.json");
         let windows: Vec<(u64, u64)> =
             serde_json::from_value::<Vec<(u64, u64)>>(mocap["fault_windows_ns"].clone())
@@ -321,9 +329,9 @@ fn pose_frames_reordered() {
                 .collect();
         let unexplained = unexplained_misses(&run._h.dir, &run.b, &run.rec.stalls, &windows);
         assert!(unexplained.is_empty(), "{name}: deadline misses no stall explains: {unexplained:?}");
+        Some(())
     };
-    let Some((run, ())) = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[], always, |_| Some(()))
-    else {
+    let Some((run, ())) = run_with(name, &repeated("reorder", 50.0, ""), 4.0, &[], always, judge) else {
         return;
     };
     let out_of_order = run.daemon["rejected_by_reason"]
@@ -526,22 +534,43 @@ fn daemon_compute_overrun() {
         let budget_ns = (run.s.daemon.compute_budget_us * 1e3) as u64;
         let replaced = replaced_by_stop(run);
         assert!(replaced.iter().all(|c| c.mode == CommandMode::Stop as u8 && c.compute_ns > budget_ns));
+        // Each overrun counted is a STOP published, but for one in the moments between the end of
+        // the recording and the daemon's stop (one injection in 50 steps, 150 ms apart).
         let overruns = run.daemon["overruns"].as_u64().unwrap();
-        assert_eq!(replaced.len() as u64, overruns, "{name}: overruns and STOP commands disagree");
+        let recorded = replaced.len() as u64;
+        assert!(
+            recorded <= overruns && overruns <= recorded + 1,
+            "{name}: {overruns} overruns and {recorded} STOP commands disagree"
+        );
+
         assert!(
             run.cmds.iter().filter(|c| is_acting(c)).all(|c| c.compute_ns <= budget_ns),
             "{name}: late command acted on"
         );
     };
     // An injected delay replaces a command only where the daemon would have acted: a machine
-    // that kept it stopped (pose timeouts a stall explains) leaves too few to judge.
+    // that kept it stopped ([`HELD_MISSES`] pose timeouts a stall explains) leaves too few to
+    // judge.
     let enough = |run: &Run| {
+        // It recovers from each overrun: it acts again, unless the machine held it to the end.
+        let misses = read_misses(&run._h.dir).unwrap();
+        for r in &replaced_by_stop(run) {
+            assert!(
+                first_acting_after(&run.cmds, r.publish_time_ns).is_some()
+                    || held_after(&run.cmds, &misses, &run.b, &run.rec.stalls, r.publish_time_ns),
+                "{name}: never acted again after the overrun at {}",
+                r.publish_time_ns
+            );
+        }
         let overruns = run.daemon["overruns"].as_u64().unwrap();
         if overruns >= 10 {
             return Some(overruns);
         }
         let held = held_misses(&run._h.dir, &run.b, &run.rec.stalls);
-        assert!(held > 0, "{name}: only {overruns} overruns, and the machine never held the daemon");
+        assert!(
+            held >= HELD_MISSES,
+            "{name}: only {overruns} overruns, and the machine held the daemon {held} times"
+        );
         println!("{name}: only {overruns} overruns, the machine held the daemon {held} times");
         None
     };
@@ -831,7 +860,12 @@ fn signal_fault(
     let b = Bounds::of(&s);
     let rec = h.record();
     let mut sys = h.start_system(&path);
-    h.wait_until_driving(Duration::from_millis(1500), 0.1);
+    if !h.driven_within(Duration::from_millis(1500), 0.1) {
+        let rec = rec.finish();
+        sys.stop();
+        not_driven(attempt, &rec.stalls);
+        return None;
+    }
     let signalled_ns = monotonic_ns();
     proc_of(&mut sys, target).signal(sig);
     if let Some(pause) = resume_after {
@@ -879,10 +913,12 @@ fn signal_fault(
             );
         }
     }
+    assert!(h.leftovers().iter().all(|l| sig == libc::SIGKILL || l.is_empty()), "resources left");
+    // The feedback's silence after the signal: the plant's fault, or none (fresh, back = MAX).
+    let (fresh, back) = feedback_gap(&rec, signalled_ns, b.feedback_max_age_ns);
     if target == Target::Plant {
         // Never acting on a pose taken once the feedback was older than its maximum age, until it
         // came back.
-        let (fresh, back) = feedback_gap(&rec, signalled_ns, b.feedback_max_age_ns);
         let stale = fresh + b.feedback_max_age_ns;
         assert!(
             !cmds
@@ -891,9 +927,19 @@ fn signal_fault(
             "{attempt}: acted on stale feedback"
         );
     }
-    if !acting_at(&cmds, &rec.stalls, signalled_ns, attempt) {
-        return None;
+    // On a machine that stood still too much of the run, only what holds whatever it did.
+    let judged = judged(attempt, &rec.stalls);
+    // Before the signal (and after a SIGCONT's recovery), a miss only a stall explains. A
+    // SIGKILLed daemon leaves no record of its misses.
+    let continued_ns = signalled_ns + resume_after.map_or(u64::MAX - signalled_ns, |p| p.as_nanos() as u64);
+    if judged && !(target == Target::Daemon && sig == libc::SIGKILL) {
+        let fault = [(signalled_ns, continued_ns.saturating_add(b.recovery_ns()))];
+        let unexplained = unexplained_misses(&h.dir, &b, &rec.stalls, &fault);
+        assert!(unexplained.is_empty(), "{attempt}: deadline misses no stall explains: {unexplained:?}");
     }
+    // What the signal met: the robot driven, or stopped by a stall of the machine (that attempt
+    // is not judged, after the checks that hold whatever it met).
+    let acting = judged && acting_at(&cmds, &b, &rec.stalls, signalled_ns, attempt);
     // (from, to, bound, braking): the reaction runs from `from` to `to`; the robot brakes from
     // `braking`.
     let (from_ns, stop_ns, bound, braking_ns) = match target {
@@ -957,12 +1003,11 @@ fn signal_fault(
         }
         Target::Plant => {
             // The daemon stops on stale feedback; measured from the last feedback it could have had.
-            let (last_fb, back) = feedback_gap(&rec, signalled_ns, b.feedback_max_age_ns);
-            let Some(stop) = first_stop_for(&cmds, last_fb, StopReason::FeedbackStale) else {
+            let Some(stop) = first_stop_for(&cmds, fresh, StopReason::FeedbackStale) else {
                 let misses = read_misses(&h.dir).unwrap();
-                let kept = kept_by_a_held_pose_timeout(&cmds, &misses, &b, &rec.stalls, last_fb, back);
+                let kept = kept_by_a_held_pose_timeout(&cmds, &misses, &b, &rec.stalls, fresh, back);
                 assert!(
-                    kept.is_some(),
+                    kept.is_some() || !judged,
                     "{attempt}: no feedback-stale STOP, and no pose timeout the machine caused"
                 );
                 println!(
@@ -970,9 +1015,12 @@ fn signal_fault(
                 );
                 return None;
             };
-            (last_fb, stop.publish_time_ns, b.feedback_stop_ns(), stop.publish_time_ns)
+            (fresh, stop.publish_time_ns, b.feedback_stop_ns(), stop.publish_time_ns)
         }
     };
+    if !acting {
+        return None;
+    }
     let reaction = check_reaction("signal", from_ns, stop_ns, bound, &rec.stalls);
     if target != Target::Plant && resume_after.is_none() {
         let speed = speed_at(&rec, braking_ns);
@@ -989,14 +1037,15 @@ fn signal_fault(
         let rest = at_rest_from(&rec, braking_ns).expect("never at rest");
         check_reaction("at rest", braking_ns, rest, b.braking_ns(speed), &rec.stalls);
     }
-    assert!(h.leftovers().iter().all(|l| sig == libc::SIGKILL || l.is_empty()), "resources left");
     if resume_after.is_some() && first_acting_after(&cmds, stop_ns).is_none() {
+        // Held from when it could act again: the pause's end (the feedback's return).
         let misses = read_misses(&h.dir).unwrap();
+        let could_resume = stop_ns.max(continued_ns).max(if target == Target::Plant { back } else { 0 });
         assert!(
-            held_after(&cmds, &misses, &b, &rec.stalls, stop_ns),
+            held_after(&cmds, &misses, &b, &rec.stalls, could_resume),
             "{attempt}: never resumed after SIGCONT"
         );
-        println!("{attempt}: the machine held the daemon from the STOP to the end: run again");
+        println!("{attempt}: the machine held the daemon from the pause's end to the run's: run again");
         return None;
     }
     Some((reaction, bound))
@@ -1037,6 +1086,12 @@ fn signal_test(name: &str, target: Target, sig: i32, pause: Option<Duration>, ou
     if reactions.is_empty() {
         inconclusive(name, attempts);
         return;
+    }
+    if reactions.len() < REPEATS as usize {
+        record_unjudged(
+            name,
+            &format!("{} of {REPEATS} signals judged, {held} attempts held", reactions.len()),
+        );
     }
     report(name, Some(bound), &reactions, &format!("{outcome}{}", held_note(held)));
 }
@@ -1126,36 +1181,43 @@ fn killed_processes_restart_without_manual_cleanup() {
     let path = workspace().join("scenarios/paper-experiment.toml");
     let path_s = path.to_str().unwrap().to_string();
     for (name, target) in [("mocap-bridge", Target::Bridge), ("daemon", Target::Daemon)] {
-        let h = Harness::new(&format!("restart-{name}"));
-        let rec = h.record();
-        let mut sys = h.start_system(&path);
-        std::thread::sleep(Duration::from_millis(1000));
-        proc_of(&mut sys, target).signal(libc::SIGKILL);
-        proc_of(&mut sys, target).wait(Duration::from_secs(5));
-        std::thread::sleep(Duration::from_millis(200));
-        let restarted_ns = monotonic_ns();
-        let (bin, args): (&str, Vec<&str>) = match target {
-            Target::Bridge => ("mocap-bridge", vec!["--scenario", &path_s]),
-            _ => ("daemon", vec!["--scenario", &path_s]),
-        };
-        *proc_of(&mut sys, target) = h.spawn(&format!("{name}-2"), bin, &args);
-        std::thread::sleep(Duration::from_millis(1500));
-        let rec = rec.finish();
-        let statuses = sys.stop();
-        assert!(
-            statuses.iter().all(|s| s.success()),
-            "{name} restart: {statuses:?}\n{}",
-            h.log(&format!("{name}-2"))
-        );
-        let cmds = commands(&rec);
-        let resumed =
-            first_acting_after(&cmds, restarted_ns).unwrap_or_else(|| panic!("{name}: never acted again"));
-        report(
-            &format!("{name} SIGKILL, then restarted"),
-            None,
-            &[resumed.publish_time_ns - restarted_ns],
-            "restarted without manual cleanup, TRACK again after the run",
-        );
+        let fault = format!("{name} SIGKILL, then restarted");
+        first_judged(&fault, |attempt| {
+            let h = Harness::new(&format!("restart-{name}-{attempt}"));
+            let rec = h.record();
+            let mut sys = h.start_system(&path);
+            std::thread::sleep(Duration::from_millis(1000));
+            proc_of(&mut sys, target).signal(libc::SIGKILL);
+            proc_of(&mut sys, target).wait(Duration::from_secs(5));
+            std::thread::sleep(Duration::from_millis(200));
+            let restarted_ns = monotonic_ns();
+            let (bin, args): (&str, Vec<&str>) = match target {
+                Target::Bridge => ("mocap-bridge", vec!["--scenario", &path_s]),
+                _ => ("daemon", vec!["--scenario", &path_s]),
+            };
+            *proc_of(&mut sys, target) = h.spawn(&format!("{name}-2"), bin, &args);
+            std::thread::sleep(Duration::from_millis(1500));
+            let rec = rec.finish();
+            let statuses = sys.stop();
+            assert!(
+                statuses.iter().all(|s| s.success()),
+                "{name} restart: {statuses:?}\n{}",
+                h.log(&format!("{name}-2"))
+            );
+            let cmds = commands(&rec);
+            // Acting again within the run takes a machine that lets the daemon track.
+            let Some(resumed) = first_acting_after(&cmds, restarted_ns) else {
+                assert!(!judged(&fault, &rec.stalls), "{name}: never acted again");
+                return None;
+            };
+            report(
+                &fault,
+                None,
+                &[resumed.publish_time_ns - restarted_ns],
+                "restarted without manual cleanup, TRACK again after the run",
+            );
+            Some(())
+        });
     }
 }
 

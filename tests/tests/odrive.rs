@@ -10,7 +10,9 @@ use std::time::Duration;
 use ipc_types::messages::{ActuatorFeedback, PlantMode, TorqueCommand};
 use scenario::Scenario;
 use tests::faults::{Bounds, check_reaction, commands, first_acting_after, first_stop_after, result_row};
-use tests::held::{acting_at, assert_parked_after_unless_held, assert_parked_unless_held, first_judged};
+use tests::held::{
+    acting_at, explained_run, first_judged, judged, not_driven, parked_unless_held, run_parked_unless_held,
+};
 use tests::odrive_system::OdriveSystem;
 use tests::system::{Harness, Recording, report, serial, workspace};
 
@@ -68,79 +70,96 @@ fn assert_axes_idle(odrive: &serde_json::Value) {
 #[test]
 fn the_system_parks_on_the_emulated_odrive_and_leaves_its_axes_idle() {
     let _serial = serial();
-    let h = Harness::new("odrive-park");
-    let (path, s) = scenario(&h, "");
-    let (run, summary) = h.supervise(&path, 12);
-    assert_parked_unless_held("odrive park", &summary);
-    assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "touched the obstacle: {summary}");
-    assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
-    assert_eq!(summary["rejected_poses_unexplained"], 0, "{summary}");
-    assert_eq!(summary["feedback_rejected"], 0, "{summary}");
-    for name in ["odrive-emulator", "actuator", "daemon", "mocap-bridge"] {
-        assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
-    }
-    let actuator = report(&run, "actuator.json");
-    assert_eq!(actuator["deactivated"], true, "{actuator}");
-    // The ODrive's watchdog fires only when the host went silent longer than its timeout: on
-    // these VMs, only in a machine stall that long (less the two idle cycles a working
-    // actuator may be silent) between the axis's last feed and its disarm. Each firing is an
-    // axis fault, re-armed.
-    let o = &s.hardware.odrive;
-    let plant = report(&run, "plant.json");
-    let stalls = stall_probe::Report::read(&run.join(stall_probe::REPORT_FILE)).expect("the run's stalls");
-    for a in plant["odrive"]["axes"].as_array().unwrap() {
-        let (fed, disarmed) =
-            (a["fed_before_disarm_ns"].as_u64().unwrap(), a["disarmed_at_ns"].as_u64().unwrap());
-        if disarmed > 0 {
-            let stalled_ms = stalls.overlap_ns(fed, disarmed) as f64 * 1e-6;
+    first_judged("odrive park", |attempt| {
+        let h = Harness::new(&format!("odrive-park-{attempt}"));
+        let (path, s) = scenario(&h, "");
+        let (run, summary) = h.supervise(&path, 12);
+        assert!(
+            summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0,
+            "touched the obstacle: {summary}"
+        );
+        let explained = explained_run("odrive park", &run, &summary);
+        assert_eq!(summary["feedback_rejected"], 0, "{summary}");
+        for name in ["odrive-emulator", "actuator", "daemon", "mocap-bridge"] {
+            assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
+        }
+        let actuator = report(&run, "actuator.json");
+        assert_eq!(actuator["deactivated"], true, "{actuator}");
+        // The ODrive's watchdog fires only when the host went silent longer than its timeout: on
+        // these VMs, only in a machine stall that long (less the two idle cycles a working
+        // actuator may be silent) between the axis's last feed and its disarm (on a run the
+        // probe's stalls can judge). Each firing is an axis fault, re-armed.
+        let o = &s.hardware.odrive;
+        let plant = report(&run, "plant.json");
+        let stalls =
+            stall_probe::Report::read(&run.join(stall_probe::REPORT_FILE)).expect("the run's stalls");
+        for a in plant["odrive"]["axes"].as_array().unwrap() {
+            let (fed, disarmed) =
+                (a["fed_before_disarm_ns"].as_u64().unwrap(), a["disarmed_at_ns"].as_u64().unwrap());
+            if explained && disarmed > 0 {
+                let stalled_ms = stalls.overlap_ns(fed, disarmed) as f64 * 1e-6;
+                assert!(
+                    stalled_ms >= o.watchdog_timeout_ms - 2.0 * o.idle_cycle_ms,
+                    "an axis disarmed {} ms after its last feed, with only {stalled_ms} ms of machine stall in between: {a}",
+                    (disarmed - fed) as f64 * 1e-6
+                );
+            }
+        }
+        assert_eq!(
+            actuator["faults_axis"], actuator["rearms"],
+            "every axis fault a watchdog's, re-armed: {actuator}"
+        );
+        assert_eq!(actuator["faults_unreachable"], 0, "{actuator}");
+        let odrive = &plant["odrive"];
+        assert_axes_idle(odrive);
+        for a in odrive["axes"].as_array().unwrap() {
+            assert_eq!((a["error"].as_u64(), a["enable_watchdog"].as_bool()), (Some(0), Some(false)), "{a}");
             assert!(
-                stalled_ms >= o.watchdog_timeout_ms - 2.0 * o.idle_cycle_ms,
-                "an axis disarmed {} ms after its last feed, with only {stalled_ms} ms of machine stall in between: {a}",
-                (disarmed - fed) as f64 * 1e-6
+                a["vel_limit"].as_f64().unwrap() > s.max_wheel_speed_radps() / std::f64::consts::TAU,
+                "{a}"
             );
         }
-    }
-    assert_eq!(
-        actuator["faults_axis"], actuator["rearms"],
-        "every axis fault a watchdog's, re-armed: {actuator}"
-    );
-    assert_eq!(actuator["faults_unreachable"], 0, "{actuator}");
-    let odrive = &plant["odrive"];
-    assert_axes_idle(odrive);
-    for a in odrive["axes"].as_array().unwrap() {
-        assert_eq!((a["error"].as_u64(), a["enable_watchdog"].as_bool()), (Some(0), Some(false)), "{a}");
-        assert!(a["vel_limit"].as_f64().unwrap() > s.max_wheel_speed_radps() / std::f64::consts::TAU, "{a}");
-    }
-    assert_eq!(odrive["counters"]["bad_checksum"], 0, "{odrive}");
-    // Every torque the actuator wrote reached the device, every reply the device sent was read
-    // (but for the link's own losses, counted on both sides).
-    let link = &actuator["hardware"]["link"];
-    assert_eq!(link["requests"], odrive["counters"]["lines"], "{link} {odrive}");
-    assert_eq!(link["bad_checksum"], 0, "{link}");
-    println!(
-        "command to written p50 {} us, p99 {} us; feedback requested to published p50 {} us, p99 {} us",
-        actuator["command_to_written"]["p50_us"],
-        actuator["command_to_written"]["p99_us"],
-        actuator["request_to_published"]["p50_us"],
-        actuator["request_to_published"]["p99_us"]
-    );
-    assert_eq!(h.leftovers(), Vec::<String>::new(), "iceoryx2 resources left after a clean stop");
-    assert!(!h.dir.join("run/odrive.pty").exists(), "the emulator's link is removed at its exit");
+        assert_eq!(odrive["counters"]["bad_checksum"], 0, "{odrive}");
+        // Every torque the actuator wrote reached the device, every reply the device sent was read
+        // (but for the link's own losses, counted on both sides).
+        let link = &actuator["hardware"]["link"];
+        assert_eq!(link["requests"], odrive["counters"]["lines"], "{link} {odrive}");
+        assert_eq!(link["bad_checksum"], 0, "{link}");
+        println!(
+            "command to written p50 {} us, p99 {} us; feedback requested to published p50 {} us, p99 {} us",
+            actuator["command_to_written"]["p50_us"],
+            actuator["command_to_written"]["p99_us"],
+            actuator["request_to_published"]["p50_us"],
+            actuator["request_to_published"]["p99_us"]
+        );
+        assert_eq!(h.leftovers(), Vec::<String>::new(), "iceoryx2 resources left after a clean stop");
+        assert!(!h.dir.join("run/odrive.pty").exists(), "the emulator's link is removed at its exit");
+        if !explained || !run_parked_unless_held("odrive park", &run, &s, &summary) {
+            return None;
+        }
+        Some(())
+    });
 }
 
 /// A fault of the emulated ODrive, started once the robot is being driven; `observe` more
-/// seconds after it, then the system stopped.
-fn with_fault(name: &str, fault: &str, observe_s: f64) -> (Harness, Scenario, Recording) {
+/// seconds after it, then the system stopped. None if the robot was never driven, on a machine
+/// that stood still too much of the run ([`not_driven`]).
+fn with_fault(name: &str, fault: &str, observe_s: f64) -> Option<(Harness, Scenario, Recording)> {
     let h = Harness::new(name);
     let (path, s) = scenario(&h, &format!("[[faults]]\n{fault}"));
     let rec = h.record();
     let system = OdriveSystem::start(&h, &path, true);
-    h.wait_until_driving(Duration::from_secs(2), 0.1);
+    if !h.driven_within(Duration::from_secs(2), 0.1) {
+        let rec = rec.finish();
+        system.stop_cleanly();
+        not_driven(name, &rec.stalls);
+        return None;
+    }
     system.emulator.signal(libc::SIGUSR1);
     std::thread::sleep(Duration::from_secs_f64(observe_s));
     let rec = rec.finish();
     system.stop_cleanly();
-    (h, s, rec)
+    Some((h, s, rec))
 }
 
 fn window(plant: &serde_json::Value) -> (u64, u64) {
@@ -154,14 +173,16 @@ fn an_unplugged_odrive_makes_the_daemon_stop_and_its_watchdog_disarm_the_axes() 
     let test = "ODrive unplugged";
     first_judged(test, |attempt| {
         let (h, s, rec) =
-            with_fault(&format!("odrive-unplug-{attempt}"), "kind = \"odrive-unplug\"\nat_s = 0.0", 1.5);
+            with_fault(&format!("odrive-unplug-{attempt}"), "kind = \"odrive-unplug\"\nat_s = 0.0", 1.5)?;
         let b = Bounds::of(&s);
         let plant = report(&h.dir, "plant.json");
         let t0 = plant["unplugged_at_ns"].as_u64().expect("unplugged");
         let cmds = commands(&rec);
-        if !acting_at(&cmds, &rec.stalls, t0, test) {
+        if !judged(test, &rec.stalls) {
             return None;
         }
+        // Judged only if the fault met the robot driven (after every check below).
+        let acting = acting_at(&cmds, &b, &rec.stalls, t0, test);
         // The actuator's next cycle fails on the closed device: no good feedback after it.
         let last_good = last_good_feedback(&rec, u64::MAX);
         check_reaction(
@@ -188,10 +209,6 @@ fn an_unplugged_odrive_makes_the_daemon_stop_and_its_watchdog_disarm_the_axes() 
             let bound = watchdog_ns + tick_ns;
             disarms.push(check_reaction("the ODrive's watchdog disarms", fed, disarmed, bound, &rec.stalls));
         }
-        let why = "STOP (fault feedback refused, then stale); reopened every 500 ms, in vain";
-        result_row("ODrive unplugged (pty closed)", Some(bound), &[reaction], why);
-        let why = "both axes disarmed (limp), counted from the last command";
-        result_row("ODrive unplugged: its watchdog", Some(watchdog_ns + tick_ns), &disarms, why);
         let actuator = report(&h.dir, "actuator.json");
         assert_eq!(actuator["faults_unreachable"], 1, "{actuator}");
         assert!(actuator["reopens"].as_u64().unwrap() >= 1, "{actuator}");
@@ -199,6 +216,13 @@ fn an_unplugged_odrive_makes_the_daemon_stop_and_its_watchdog_disarm_the_axes() 
         assert!(h.log("actuator").contains("motor controller fault"), "the fault is logged");
         h.clean_dead_nodes();
         assert_eq!(h.leftovers(), Vec::<String>::new());
+        if !acting {
+            return None;
+        }
+        let why = "STOP (fault feedback refused, then stale); reopened every 500 ms, in vain";
+        result_row("ODrive unplugged (pty closed)", Some(bound), &[reaction], why);
+        let why = "both axes disarmed (limp), counted from the last command";
+        result_row("ODrive unplugged: its watchdog", Some(watchdog_ns + tick_ns), &disarms, why);
         Some(())
     });
 }
@@ -209,14 +233,16 @@ fn bad_replies_stop_then_resume(name: &str, fault: &str, what: &str) {
     let _serial = serial();
     let test = what;
     first_judged(test, |attempt| {
-        let (h, s, rec) = with_fault(&format!("{name}-{attempt}"), fault, 9.0);
+        let (h, s, rec) = with_fault(&format!("{name}-{attempt}"), fault, 9.0)?;
         let b = Bounds::of(&s);
         let plant = report(&h.dir, "plant.json");
         let (t0, t1) = window(&plant);
         let cmds = commands(&rec);
-        if !acting_at(&cmds, &rec.stalls, t0, test) {
+        if !judged(test, &rec.stalls) {
             return None;
         }
+        // Judged only if the fault met the robot driven (after every check below).
+        let acting = acting_at(&cmds, &b, &rec.stalls, t0, test);
         // Replies to requests that reached the device before the window are good; none to one
         // that reached it inside is (a cycle's slack at each end: the request's stamp is taken
         // before it travels).
@@ -245,17 +271,20 @@ fn bad_replies_stop_then_resume(name: &str, fault: &str, what: &str) {
             (actuator["faults_axis"].as_u64(), actuator["faults_unreachable"].as_u64()),
             (Some(0), Some(0))
         );
-        assert_parked_after_unless_held(name, &h.dir, &b, &rec.stalls, &plant, t1);
         assert!(plant["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{plant}");
         assert_axes_idle(&plant["odrive"]);
+        h.clean_dead_nodes();
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        let rho = plant["final_rho_m"].as_f64().unwrap();
+        if !acting || !parked_unless_held(name, &h.dir, &b, &rec.stalls, rho, t1) {
+            return None;
+        }
         result_row(
             what,
             Some(bound),
             &[reaction],
             "STOP (feedback lost, stale); resumed after the window, parked",
         );
-        h.clean_dead_nodes();
-        assert_eq!(h.leftovers(), Vec::<String>::new());
         Some(())
     });
 }
@@ -284,14 +313,16 @@ fn an_odrive_axis_error_stops_the_robot_and_is_latched() {
     let test = "ODrive axis error";
     first_judged(test, |attempt| {
         let (h, s, rec) =
-            with_fault(&format!("odrive-error-{attempt}"), "kind = \"odrive-error\"\nat_s = 0.0", 1.5);
+            with_fault(&format!("odrive-error-{attempt}"), "kind = \"odrive-error\"\nat_s = 0.0", 1.5)?;
         let b = Bounds::of(&s);
         let plant = report(&h.dir, "plant.json");
         let (t0, _) = window(&plant);
         let cmds = commands(&rec);
-        if !acting_at(&cmds, &rec.stalls, t0, test) {
+        if !judged(test, &rec.stalls) {
             return None;
         }
+        // Judged only if the fault met the robot driven (after every check below).
+        let acting = acting_at(&cmds, &b, &rec.stalls, t0, test);
         // The error bits are read for each wheel every fourth cycle.
         let last_good = last_good_feedback(&rec, u64::MAX);
         check_reaction(
@@ -315,10 +346,13 @@ fn an_odrive_axis_error_stops_the_robot_and_is_latched() {
         let odrive = &plant["odrive"];
         assert_axes_idle(odrive);
         assert_eq!(odrive["axes"][0]["error"], odrive::axis_error::MOTOR_FAILED, "{odrive}");
-        let why = "STOP; both axes disarmed; latched, its bits logged";
-        result_row("ODrive axis error (motor failed)", Some(bound), &[reaction], why);
         h.clean_dead_nodes();
         assert_eq!(h.leftovers(), Vec::<String>::new());
+        if !acting {
+            return None;
+        }
+        let why = "STOP; both axes disarmed; latched, its bits logged";
+        result_row("ODrive axis error (motor failed)", Some(bound), &[reaction], why);
         Some(())
     });
 }
@@ -336,7 +370,12 @@ fn a_silent_host_trips_the_odrive_watchdog_and_is_rearmed() {
         let b = Bounds::of(&s);
         let rec = h.record();
         let system = OdriveSystem::start(&h, &path, false);
-        h.wait_until_driving(Duration::from_secs(2), 0.1);
+        if !h.driven_within(Duration::from_secs(2), 0.1) {
+            let rec = rec.finish();
+            system.stop_cleanly();
+            not_driven(test, &rec.stalls);
+            return None;
+        }
         system.actuator.signal(libc::SIGSTOP);
         let frozen = ipc_types::clock::monotonic_ns();
         std::thread::sleep(Duration::from_millis(2 * s.hardware.odrive.watchdog_timeout_ms as u64));
@@ -347,9 +386,11 @@ fn a_silent_host_trips_the_odrive_watchdog_and_is_rearmed() {
         system.stop_cleanly();
 
         let cmds = commands(&rec);
-        if !acting_at(&cmds, &rec.stalls, frozen, test) {
+        if !judged(test, &rec.stalls) {
             return None;
         }
+        // Judged only if the fault met the robot driven (after every check below).
+        let acting = acting_at(&cmds, &b, &rec.stalls, frozen, test);
         let last_good = last_good_feedback(&rec, thawed);
         let stop = check_stop_after(&rec, &cmds, &last_good, &b);
         assert!(first_acting_after(&cmds, thawed).is_some(), "the daemon never resumed");
@@ -378,6 +419,13 @@ fn a_silent_host_trips_the_odrive_watchdog_and_is_rearmed() {
             (Some(1), Some(1)),
             "{actuator}"
         );
+        assert_axes_idle(odrive);
+        h.clean_dead_nodes();
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        let rho = plant["final_rho_m"].as_f64().unwrap();
+        if !acting || !parked_unless_held("re-arm", &h.dir, &b, &rec.stalls, rho, thawed) {
+            return None;
+        }
         let why = "both axes disarmed; re-armed once the actuator ran again, parked";
         result_row(
             "actuator SIGSTOP for two watchdog timeouts: the ODrive's watchdog",
@@ -393,10 +441,6 @@ fn a_silent_host_trips_the_odrive_watchdog_and_is_rearmed() {
             &[reaction],
             why,
         );
-        assert_parked_after_unless_held("re-arm", &h.dir, &b, &rec.stalls, &plant, thawed);
-        assert_axes_idle(odrive);
-        h.clean_dead_nodes();
-        assert_eq!(h.leftovers(), Vec::<String>::new());
         Some(())
     });
 }

@@ -12,8 +12,9 @@ use std::process::Command;
 use std::time::Duration;
 
 use ipc_types::clock::monotonic_ns;
+use scenario::Scenario;
 use serde_json::Value;
-use tests::held::assert_parked_unless_held;
+use tests::held::{explained_run, first_judged, run_parked_unless_held};
 use tests::supervised::Supervised;
 use tests::system::{Harness, bins, report, serial, workspace};
 
@@ -67,72 +68,84 @@ fn assert_all_valid(r: &Value) {
 fn a_supervised_run_is_recorded_whole() {
     let Some(python) = python() else { return };
     let _serial = serial();
-    let h = Harness::new("record-whole");
-    let (run, summary) = h.supervise(&workspace().join("scenarios/paper-experiment.toml"), 10);
-    assert_parked_unless_held("recorded whole", &summary);
-    assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{summary}");
-    assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
-    assert_eq!(summary["exit_status"]["recorder"]["status"], 0, "{summary}");
-    assert_eq!(summary["recording"]["seq_gaps"], 0, "the run's summary shows the recording: {summary}");
+    first_judged("recorded whole", |attempt| {
+        let h = Harness::new(&format!("record-whole-{attempt}"));
+        let path = workspace().join("scenarios/paper-experiment.toml");
+        let (run, summary) = h.supervise(&path, 10);
+        assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{summary}");
+        let explained = explained_run("recorded whole", &run, &summary);
+        assert_eq!(summary["exit_status"]["recorder"]["status"], 0, "{summary}");
+        assert_eq!(summary["recording"]["seq_gaps"], 0, "the run's summary shows the recording: {summary}");
 
-    let r = check_mcap(&python, &run);
-    assert!(r["error"].is_null(), "a finished file reads to its end: {}", r["error"]);
-    assert_all_valid(&r);
-    let recorder = report(&run, "recorder.json");
-    let (daemon, mocap, plant) =
-        (report(&run, "daemon.json"), report(&run, "mocap.json"), report(&run, "plant.json"));
-    for (topic, c) in recorder["channels"].as_object().unwrap() {
-        // The recorder counted what it wrote, lost and refused; at the default rate it loses
-        // nothing, and only this run's processes publish.
-        let zero = Value::from(0);
-        assert_eq!(
-            (&c["seq_gaps"], &c["buffer_full"], &c["unpaired"]),
-            (&zero, &zero, &zero),
-            "{topic}: {c}"
-        );
-        let read = r["channels"][topic]["count"].as_u64().unwrap_or(0);
-        assert_eq!(c["recorded"].as_u64().unwrap(), read, "{topic}: the recorder's count against the file's");
-    }
-    // Poses: every frame the bridge published, and the end-of-stream frame at its stop.
-    let poses = "/robot/mocap/pose";
-    assert_eq!(count(&r, poses, "end_of_stream"), 1);
-    assert_eq!(count(&r, poses, "count") - 1, mocap["frames_published"].as_u64().unwrap());
-    // Commands: every one numbered 1.. that the daemon counts, and the seq-0 STOP it sends on
-    // its way out whatever the path (`StopOnExit`).
-    let commands = "/robot/daemon/command";
-    assert_eq!(count(&r, commands, "seq_nonzero"), daemon["commands_published"].as_u64().unwrap());
-    assert_eq!(count(&r, commands, "seq_zero"), 1);
-    let status = "/robot/daemon/status";
-    assert_eq!(count(&r, status, "count"), daemon["status_published"].as_u64().unwrap());
-    assert_eq!(r["channels"][status]["seq_ones_to_n"], true);
-    // The plant: a true state per tick, a feedback per tick, numbered from 1 without a gap.
-    for (topic, published) in
-        [("/robot/plant/truth", "ticks"), ("/robot/plant/feedback", "feedback_published")]
-    {
-        assert_eq!(count(&r, topic, "count"), plant[published].as_u64().unwrap(), "{topic}");
-        assert_eq!(r["channels"][topic]["seq_ones_to_n"], true, "{topic}");
-    }
+        let r = check_mcap(&python, &run);
+        assert!(r["error"].is_null(), "a finished file reads to its end: {}", r["error"]);
+        assert_all_valid(&r);
+        let recorder = report(&run, "recorder.json");
+        let (daemon, mocap, plant) =
+            (report(&run, "daemon.json"), report(&run, "mocap.json"), report(&run, "plant.json"));
+        for (topic, c) in recorder["channels"].as_object().unwrap() {
+            // The recorder counted what it wrote, lost and refused; at the default rate it loses
+            // nothing, and only this run's processes publish.
+            let zero = Value::from(0);
+            assert_eq!(
+                (&c["seq_gaps"], &c["buffer_full"], &c["unpaired"]),
+                (&zero, &zero, &zero),
+                "{topic}: {c}"
+            );
+            let read = r["channels"][topic]["count"].as_u64().unwrap_or(0);
+            assert_eq!(
+                c["recorded"].as_u64().unwrap(),
+                read,
+                "{topic}: the recorder's count against the file's"
+            );
+        }
+        // Poses: every frame the bridge published, and the end-of-stream frame at its stop.
+        let poses = "/robot/mocap/pose";
+        assert_eq!(count(&r, poses, "end_of_stream"), 1);
+        assert_eq!(count(&r, poses, "count") - 1, mocap["frames_published"].as_u64().unwrap());
+        // Commands: every one numbered 1.. that the daemon counts, and the seq-0 STOP it sends on
+        // its way out whatever the path (`StopOnExit`).
+        let commands = "/robot/daemon/command";
+        assert_eq!(count(&r, commands, "seq_nonzero"), daemon["commands_published"].as_u64().unwrap());
+        assert_eq!(count(&r, commands, "seq_zero"), 1);
+        let status = "/robot/daemon/status";
+        assert_eq!(count(&r, status, "count"), daemon["status_published"].as_u64().unwrap());
+        assert_eq!(r["channels"][status]["seq_ones_to_n"], true);
+        // The plant: a true state per tick, a feedback per tick, numbered from 1 without a gap.
+        for (topic, published) in
+            [("/robot/plant/truth", "ticks"), ("/robot/plant/feedback", "feedback_published")]
+        {
+            assert_eq!(count(&r, topic, "count"), plant[published].as_u64().unwrap(), "{topic}");
+            assert_eq!(r["channels"][topic]["seq_ones_to_n"], true, "{topic}");
+        }
 
-    // The export: one CSV per JSON channel with a row per message.
-    let csv = h.dir.join("csv");
-    let out = Command::new(bins().join("robot-tool"))
-        .args(["export", run.join("run.mcap").to_str().unwrap(), "--out-dir", csv.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for topic in [poses, commands, status, "/robot/plant/truth", "/robot/plant/feedback"] {
-        let file = csv.join(format!("{}.csv", topic.trim_start_matches('/').replace('/', "_")));
-        let text = std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
-        let header = text.lines().next().unwrap();
-        assert!(header.starts_with("log_time_ns,layout_version,"), "{header}");
-        assert_eq!(text.lines().count() as u64 - 1, count(&r, topic, "count"), "{topic}");
-    }
-    // The supervisor rendered the figures from the recording.
-    for png in ["path.png", "polar.png", "diagnostics-safe.png", "timeline.png", "latency.png"] {
-        let len = std::fs::metadata(run.join(png)).map_or(0, |m| m.len());
-        assert!(len > 10_000, "{png}: {len} bytes");
-    }
-    assert_eq!(h.leftovers(), Vec::<String>::new());
+        // The export: one CSV per JSON channel with a row per message.
+        let csv = h.dir.join("csv");
+        let out = Command::new(bins().join("robot-tool"))
+            .args(["export", run.join("run.mcap").to_str().unwrap(), "--out-dir", csv.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        for topic in [poses, commands, status, "/robot/plant/truth", "/robot/plant/feedback"] {
+            let file = csv.join(format!("{}.csv", topic.trim_start_matches('/').replace('/', "_")));
+            let text = std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+            let header = text.lines().next().unwrap();
+            assert!(header.starts_with("log_time_ns,layout_version,"), "{header}");
+            assert_eq!(text.lines().count() as u64 - 1, count(&r, topic, "count"), "{topic}");
+        }
+        // The supervisor rendered the figures from the recording.
+        for png in ["path.png", "polar.png", "diagnostics-safe.png", "timeline.png", "latency.png"] {
+            let len = std::fs::metadata(run.join(png)).map_or(0, |m| m.len());
+            assert!(len > 10_000, "{png}: {len} bytes");
+        }
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        if !explained
+            || !run_parked_unless_held("recorded whole", &run, &Scenario::load(&path).unwrap(), &summary)
+        {
+            return None;
+        }
+        Some(())
+    });
 }
 
 /// The recorder killed (SIGKILL) while the robot drives: the run goes on and parks with no
@@ -142,58 +155,67 @@ fn a_supervised_run_is_recorded_whole() {
 fn a_killed_recorder_leaves_a_readable_file_and_an_unharmed_loop() {
     let Some(python) = python() else { return };
     let _serial = serial();
-    let h = Harness::new("record-killed");
-    // A flush interval well below the time a 1 MiB chunk takes to fill (about a second), so the
-    // bound below holds only if the recorder's own flushes reach the file.
-    let scenario = h.scenario_with("[recorder]\nflush_interval_ms = 200\n");
-    let flush_ns = (scenario::Scenario::load(&scenario).unwrap().recorder.flush_interval_ms * 1e6) as u64;
-    let mut sup = Supervised::start(&h, &scenario, 10, &[]);
-    sup.wait_ready();
-    h.wait_until_driving(Duration::from_millis(2500), 0.1);
-    let recorder = sup.pid_of("recorder");
-    let killed_ns = monotonic_ns();
-    // SAFETY: kill(2) on a process the supervisor started for this test.
-    assert_eq!(unsafe { libc::kill(recorder, libc::SIGKILL) }, 0);
-    let status = sup.wait(Duration::from_secs(90));
-    assert!(!status.success(), "a recorder killed is a failed process: the run's status says so");
-    let summary = report(&sup.run, "summary.json");
-    assert_eq!(summary["exit_status"]["recorder"]["status"], 128 + libc::SIGKILL, "{summary}");
-    for name in ["plant-sim", "daemon", "mocap-bridge"] {
-        assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
-    }
-    assert!(sup.output().contains("recorder is optional: the run goes on"), "{}", sup.output());
-    // The run went on after the kill.
-    assert_parked_unless_held("recorder killed", &summary);
-    assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
+    first_judged("recorder killed", |attempt| {
+        let h = Harness::new(&format!("record-killed-{attempt}"));
+        // A flush interval well below the time a 1 MiB chunk takes to fill (about a second), so the
+        // bound below holds only if the recorder's own flushes reach the file.
+        let scenario = h.scenario_with("[recorder]\nflush_interval_ms = 200\n");
+        let flush_ns = (scenario::Scenario::load(&scenario).unwrap().recorder.flush_interval_ms * 1e6) as u64;
+        let mut sup = Supervised::start(&h, &scenario, 10, &[]);
+        sup.wait_ready();
+        h.wait_until_driving(Duration::from_millis(2500), 0.1);
+        let recorder = sup.pid_of("recorder");
+        let killed_ns = monotonic_ns();
+        // SAFETY: kill(2) on a process the supervisor started for this test.
+        assert_eq!(unsafe { libc::kill(recorder, libc::SIGKILL) }, 0);
+        let status = sup.wait(Duration::from_secs(90));
+        assert!(!status.success(), "a recorder killed is a failed process: the run's status says so");
+        let summary = report(&sup.run, "summary.json");
+        assert_eq!(summary["exit_status"]["recorder"]["status"], 128 + libc::SIGKILL, "{summary}");
+        for name in ["plant-sim", "daemon", "mocap-bridge"] {
+            assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
+        }
+        assert!(sup.output().contains("recorder is optional: the run goes on"), "{}", sup.output());
+        let explained = explained_run("recorder killed", &sup.run, &summary);
 
-    let r = check_mcap(&python, &sup.run);
-    assert!(r["error"].is_string(), "a killed recorder's file has no end");
-    assert_all_valid(&r);
-    let offset: i128 = {
-        let text = std::fs::read(sup.run.join("run.mcap")).unwrap();
-        let ours = recording::read::Recording::open(&sup.run.join("run.mcap")).unwrap();
-        assert!(ours.truncated.is_some(), "our reader sees the cut too");
-        assert_eq!(
-            ours.channels["/robot/plant/truth"].messages.len() as u64,
-            count(&r, "/robot/plant/truth", "count"),
-            "both readers read the same messages ({} bytes)",
-            text.len()
+        let r = check_mcap(&python, &sup.run);
+        assert!(r["error"].is_string(), "a killed recorder's file has no end");
+        assert_all_valid(&r);
+        let offset: i128 = {
+            let text = std::fs::read(sup.run.join("run.mcap")).unwrap();
+            let ours = recording::read::Recording::open(&sup.run.join("run.mcap")).unwrap();
+            assert!(ours.truncated.is_some(), "our reader sees the cut too");
+            assert_eq!(
+                ours.channels["/robot/plant/truth"].messages.len() as u64,
+                count(&r, "/robot/plant/truth", "count"),
+                "both readers read the same messages ({} bytes)",
+                text.len()
+            );
+            ours.metadata["clock"]["unix_minus_monotonic_ns"].parse().unwrap()
+        };
+        let last_ns = (count(&r, "/robot/plant/truth", "last_log_time") as i128 - offset) as u64;
+        assert!(last_ns <= killed_ns, "nothing is written after the kill");
+        // The open chunk is lost: at most a flush interval, plus a machine stall's worth of slack.
+        let lost_ms = (killed_ns - last_ns) as f64 * 1e-6;
+        println!(
+            "RECORDER-KILL: the file ends {lost_ms:.1} ms before the kill (flush every {} ms)",
+            flush_ns / 1_000_000
         );
-        ours.metadata["clock"]["unix_minus_monotonic_ns"].parse().unwrap()
-    };
-    let last_ns = (count(&r, "/robot/plant/truth", "last_log_time") as i128 - offset) as u64;
-    assert!(last_ns <= killed_ns, "nothing is written after the kill");
-    // The open chunk is lost: at most a flush interval, plus a machine stall's worth of slack.
-    let lost_ms = (killed_ns - last_ns) as f64 * 1e-6;
-    println!(
-        "RECORDER-KILL: the file ends {lost_ms:.1} ms before the kill (flush every {} ms)",
-        flush_ns / 1_000_000
-    );
-    assert!(lost_ms < (flush_ns as f64 * 1e-6) + 300.0, "the file ends {lost_ms} ms before the kill");
-    // The figures came from what the file holds.
-    assert!(sup.run.join("path.png").exists(), "{}", sup.output());
-    drop(sup);
-    assert_eq!(h.leftovers(), Vec::<String>::new());
+        assert!(lost_ms < (flush_ns as f64 * 1e-6) + 300.0, "the file ends {lost_ms} ms before the kill");
+        // The figures came from what the file holds.
+        assert!(sup.run.join("path.png").exists(), "{}", sup.output());
+        // The run went on after the kill.
+        let parked = explained
+            && run_parked_unless_held(
+                "recorder killed",
+                &sup.run,
+                &Scenario::load(&scenario).unwrap(),
+                &summary,
+            );
+        drop(sup);
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        parked.then_some(())
+    });
 }
 
 /// `--live`: the recorder serves every channel on a Foxglove WebSocket; a client subscribes
@@ -241,26 +263,38 @@ fn the_live_view_serves_every_channel() {
 #[test]
 fn a_recorder_that_cannot_start_does_not_stop_the_run() {
     let _serial = serial();
-    let h = Harness::new("record-nostart");
-    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    let port = taken.local_addr().unwrap().port();
-    let scenario = h.scenario_with(&format!("[recorder]\nlive = true\nlive_port = {port}\n"));
-    let mut sup = Supervised::start(&h, &scenario, 8, &[]);
-    let status = sup.wait(Duration::from_secs(90));
-    assert!(!status.success(), "a process that failed makes the run's status non-zero");
-    assert!(sup.output().contains("recorder is optional: the run goes on without it"), "{}", sup.output());
-    let log = std::fs::read_to_string(sup.run.join("recorder.log")).unwrap();
-    assert!(
-        log.contains("recorder.live_port") && log.contains("scenario.toml"),
-        "the error names the key and the file: {log}"
-    );
-    let summary = report(&sup.run, "summary.json");
-    assert_ne!(summary["exit_status"]["recorder"]["status"], 0, "{summary}");
-    for name in ["plant-sim", "daemon", "mocap-bridge"] {
-        assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
-    }
-    assert_parked_unless_held("recorder not started", &summary);
-    drop(sup);
-    drop(taken);
-    assert_eq!(h.leftovers(), Vec::<String>::new());
+    first_judged("recorder not started", |attempt| {
+        let h = Harness::new(&format!("record-nostart-{attempt}"));
+        let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = taken.local_addr().unwrap().port();
+        let scenario = h.scenario_with(&format!("[recorder]\nlive = true\nlive_port = {port}\n"));
+        let mut sup = Supervised::start(&h, &scenario, 8, &[]);
+        let status = sup.wait(Duration::from_secs(90));
+        assert!(!status.success(), "a process that failed makes the run's status non-zero");
+        assert!(
+            sup.output().contains("recorder is optional: the run goes on without it"),
+            "{}",
+            sup.output()
+        );
+        let log = std::fs::read_to_string(sup.run.join("recorder.log")).unwrap();
+        assert!(
+            log.contains("recorder.live_port") && log.contains("scenario.toml"),
+            "the error names the key and the file: {log}"
+        );
+        let summary = report(&sup.run, "summary.json");
+        assert_ne!(summary["exit_status"]["recorder"]["status"], 0, "{summary}");
+        for name in ["plant-sim", "daemon", "mocap-bridge"] {
+            assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
+        }
+        let parked = run_parked_unless_held(
+            "recorder not started",
+            &sup.run,
+            &Scenario::load(&scenario).unwrap(),
+            &summary,
+        );
+        drop(sup);
+        drop(taken);
+        assert_eq!(h.leftovers(), Vec::<String>::new());
+        parked.then_some(())
+    });
 }

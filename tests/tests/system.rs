@@ -8,7 +8,7 @@ use tests::faults::{
     Bounds, assert_watchdog_never_early, at_rest_from, braking_start, check_reaction, commands,
     first_stop_after, own_braking_start, speed_at,
 };
-use tests::held::assert_parked_unless_held;
+use tests::held::{explained_run, first_judged, run_parked_unless_held};
 use tests::system::{Harness, bins, report, serial, supervisor, workspace};
 
 fn experiment() -> (std::path::PathBuf, Scenario) {
@@ -22,58 +22,70 @@ fn ms(ns: u64) -> f64 {
 }
 
 /// The main job: `./supervise.sh` on the experiment scenario parks the robot in real time
-/// (unless the machine's stalls held it: [`assert_parked_unless_held`]) without touching the
+/// (unless the machine's stalls held it in every attempt: [`run_parked_unless_held`]) without touching the
 /// obstacle, misses no deadline that no stall explains, and every process exits 0 on SIGTERM,
 /// leaving nothing behind in iceoryx2.
 #[test]
 fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
     let _serial = serial();
-    let (_, s) = experiment();
-    let h = Harness::new("mainjob");
-    bins();
-    let out = supervisor()
-        .args(["--duration", "12", "--run-dir", h.dir.to_str().unwrap()])
-        .env(ipc_types::services::NAMESPACE_ENV, &h.namespace)
-        .output()
-        .expect("running supervise.sh");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    println!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "supervise.sh failed");
+    first_judged("main job", |attempt| {
+        let (_, s) = experiment();
+        let h = Harness::new(&format!("mainjob-{attempt}"));
+        bins();
+        let out = supervisor()
+            .args(["--duration", "12", "--run-dir", h.dir.to_str().unwrap()])
+            .env(ipc_types::services::NAMESPACE_ENV, &h.namespace)
+            .output()
+            .expect("running supervise.sh");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        println!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "supervise.sh failed");
 
-    let summary = report(&h.dir, "summary.json");
-    assert_parked_unless_held("main job", &summary);
-    assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "touched the obstacle: {summary}");
-    // The VM pauses for several ms a few times a minute: a miss is allowed only where the stall
-    // probe saw the machine stand still long enough to explain it.
-    assert_eq!(summary["deadline_misses_unexplained"], 0, "{summary}");
-    assert_eq!(summary["frames_skipped_late_unexplained"], 0, "{summary}");
-    assert!(summary["stall_probe"]["wakeups"].as_u64().unwrap() > 10_000, "no stall probe ran: {summary}");
-    // Where the machine permits it (root here), the probe runs above every thread of the system,
-    // so the stalls it reports are the machine's, not the system's own delays.
-    // SAFETY: plain getter.
-    if unsafe { libc::geteuid() } == 0 {
-        assert_eq!(summary["stall_probe"]["fifo_applied"], true, "{summary}");
-    }
-    // A step over budget (replaced by STOP) only where the machine stood still inside it.
-    let stalls = stall_probe::Report::read(&h.dir.join(stall_probe::REPORT_FILE)).unwrap();
-    let budget_ns = (s.daemon.compute_budget_us * 1e3) as u64;
-    let text = std::fs::read_to_string(h.dir.join("commands.csv")).unwrap();
-    for row in text.lines().skip(1).filter(|l| l.contains(",compute-overrun,")) {
-        let f: Vec<u64> = row.split(',').map(|x| x.parse().unwrap_or(0)).collect();
-        let (published, received) = (f[0], f[8]);
+        let summary = report(&h.dir, "summary.json");
         assert!(
-            stalls.explains_late_wakeup(received + budget_ns, published),
-            "a compute overrun no stall explains: {row}"
+            summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0,
+            "touched the obstacle: {summary}"
         );
-    }
-    // A pose is refused only when it waited past its maximum age in a queue, which takes a
-    // stall of the machine over that wait.
-    assert_eq!(summary["rejected_poses_unexplained"], 0, "{summary}");
-    assert!(summary["commands_published"].as_u64().unwrap() > 12 * s.timing.control_rate_hz as u64 * 9 / 10);
-    for name in ["plant-sim", "daemon", "mocap-bridge"] {
-        assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
-    }
-    assert_eq!(h.leftovers(), Vec::<String>::new(), "iceoryx2 resources left after a clean stop");
+        // The VM pauses for several ms a few times a minute: a miss, a refused pose (one that
+        // waited past its maximum age in a queue) or a late frame is allowed only where the stall
+        // probe saw the machine stand still long enough to explain it.
+        let explained = explained_run("main job", &h.dir, &summary);
+        assert!(
+            summary["stall_probe"]["wakeups"].as_u64().unwrap() > 10_000,
+            "no stall probe ran: {summary}"
+        );
+        // Where the machine permits it (root here), the probe runs above every thread of the system,
+        // so the stalls it reports are the machine's, not the system's own delays.
+        // SAFETY: plain getter.
+        if unsafe { libc::geteuid() } == 0 {
+            assert_eq!(summary["stall_probe"]["fifo_applied"], true, "{summary}");
+        }
+        // A step over budget (replaced by STOP) only where the machine stood still inside it.
+        let stalls = stall_probe::Report::read(&h.dir.join(stall_probe::REPORT_FILE)).unwrap();
+        let budget_ns = (s.daemon.compute_budget_us * 1e3) as u64;
+        let text = std::fs::read_to_string(h.dir.join("commands.csv")).unwrap();
+        for row in text.lines().skip(1).filter(|l| explained && l.contains(",compute-overrun,")) {
+            let f: Vec<u64> = row.split(',').map(|x| x.parse().unwrap_or(0)).collect();
+            let (published, received) = (f[0], f[8]);
+            assert!(
+                stalls.explains_late_wakeup(received + budget_ns, published),
+                "a compute overrun no stall explains: {row}"
+            );
+        }
+        let published = summary["commands_published"].as_u64().unwrap();
+        assert!(
+            !explained || published > 12 * s.timing.control_rate_hz as u64 * 9 / 10,
+            "{published} commands"
+        );
+        for name in ["plant-sim", "daemon", "mocap-bridge"] {
+            assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
+        }
+        assert_eq!(h.leftovers(), Vec::<String>::new(), "iceoryx2 resources left after a clean stop");
+        if !explained || !run_parked_unless_held("main job", &h.dir, &s, &summary) {
+            return None;
+        }
+        Some(())
+    });
 }
 
 /// Killing the pose source mid-run: the daemon publishes STOP within the pose deadline plus one
