@@ -15,9 +15,10 @@ use crate::hardware::{CycleError, Fault, MotorController, SetupError};
 /// Opens the link (again).
 pub type Opener<L> = Box<dyn FnMut() -> Result<L, String>>;
 
-/// How long a reply may take while the actuator starts (the cycle's own `reply_timeout_ms` is
-/// for the real-time loop): an ODrive at 115200 baud answers in about a millisecond, and a dead
-/// link still fails start-up within a second (a few reads, each retried).
+/// How long a reply may take while the actuator first starts (the cycle's own `reply_timeout_ms`
+/// is for the real-time loop and for a reopen inside it): an ODrive at 115200 baud answers in
+/// about a millisecond, and a silent link still fails start-up in about a second (the first
+/// read, retried, with its owed replies given up).
 const START_UP_REPLY_TIMEOUT: Duration = Duration::from_millis(100);
 
 pub struct OdriveController<L> {
@@ -257,11 +258,17 @@ impl<L: Link> OdriveController<L> {
 
 impl<L: Link> MotorController for OdriveController<L> {
     fn activate(&mut self) -> Result<(), SetupError> {
-        // Start-up is not real-time: a reply may take a paused machine's while (seen: three
-        // replies each later than the cycle's 2 ms on a VM that stood still half the time).
-        self.connect()?.set_reply_timeout(START_UP_REPLY_TIMEOUT);
-        let armed = self.start_up();
+        // The first start-up is not real-time: a reply may take a paused machine's while (seen:
+        // three replies each later than the cycle's 2 ms on a VM that stood still half the
+        // time). A reopen inside the loop keeps the cycle's timeout, so a silent device cannot
+        // hold the loop for long.
         let cycle = Duration::from_secs_f64(self.config.reply_timeout_ms * 1e-3);
+        let first = self.opens <= 1;
+        let host = self.connect()?;
+        if first {
+            host.set_reply_timeout(START_UP_REPLY_TIMEOUT);
+        }
+        let armed = self.start_up();
         if let Some(host) = self.host.as_mut() {
             host.set_reply_timeout(cycle);
         }

@@ -114,8 +114,13 @@ impl<L: Link> Host<L> {
         }
     }
 
-    /// How long a reply may take from now on.
+    /// How long a reply may take from now on. Replies already owed keep the time they were
+    /// given (four of the timeout they were asked under): a shorter one would take a late reply
+    /// to an earlier request for a later request's.
     pub fn set_reply_timeout(&mut self, reply_timeout: Duration) {
+        if self.owed > 0 && reply_timeout < self.timeout {
+            self.owed_since += 4 * (self.timeout - reply_timeout);
+        }
         self.timeout = reply_timeout;
     }
 

@@ -90,9 +90,23 @@ impl Bounds {
 /// than the machine stood still in between (a stall holds every process up by its length), plus
 /// what the probe cannot see there ([`Report::blind_ns`], the rule the run summary's explanations
 /// use too: a pause below its threshold, and a period before each stall it recorded).
-/// Returns the reaction.
+/// Returns the reaction. On a run the machine stood still too much of ([`held_run`]) the
+/// probe's stalls are no evidence: a reaction over its bound there is named, not judged
+/// ([`record_unjudged`]), and the test's other checks still run.
 pub fn check_reaction(what: &str, from_ns: u64, to_ns: u64, bound_ns: u64, stalls: &Report) -> u64 {
     let reaction = to_ns.saturating_sub(from_ns);
+    if held_run(stalls) {
+        if reaction > bound_ns {
+            let why = format!(
+                "{:.3} ms, over its bound of {:.3} ms, on a machine that stood still {:.0} % of the run",
+                reaction as f64 * 1e-6,
+                bound_ns as f64 * 1e-6,
+                100.0 * stalls.stalled_fraction()
+            );
+            record_unjudged(what, &why);
+        }
+        return reaction;
+    }
     let stalled = stalls.overlap_ns(from_ns, to_ns);
     let blind = stalls.blind_ns(from_ns, to_ns);
     let allowance = stalled + blind;

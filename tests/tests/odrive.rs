@@ -178,11 +178,10 @@ fn an_unplugged_odrive_makes_the_daemon_stop_and_its_watchdog_disarm_the_axes() 
         let plant = report(&h.dir, "plant.json");
         let t0 = plant["unplugged_at_ns"].as_u64().expect("unplugged");
         let cmds = commands(&rec);
-        if !judged(test, &rec.stalls) {
-            return None;
-        }
+        // On a held run, only the checks that need no stall probe are judged.
+        let judged = judged(test, &rec.stalls);
         // Judged only if the fault met the robot driven (after every check below).
-        let acting = acting_at(&cmds, &b, &rec.stalls, t0, test);
+        let acting = judged && acting_at(&cmds, &b, &rec.stalls, t0, test);
         // The actuator's next cycle fails on the closed device: no good feedback after it.
         let last_good = last_good_feedback(&rec, u64::MAX);
         check_reaction(
@@ -238,11 +237,10 @@ fn bad_replies_stop_then_resume(name: &str, fault: &str, what: &str) {
         let plant = report(&h.dir, "plant.json");
         let (t0, t1) = window(&plant);
         let cmds = commands(&rec);
-        if !judged(test, &rec.stalls) {
-            return None;
-        }
+        // On a held run, only the checks that need no stall probe are judged.
+        let judged = judged(test, &rec.stalls);
         // Judged only if the fault met the robot driven (after every check below).
-        let acting = acting_at(&cmds, &b, &rec.stalls, t0, test);
+        let acting = judged && acting_at(&cmds, &b, &rec.stalls, t0, test);
         // Replies to requests that reached the device before the window are good; none to one
         // that reached it inside is (a cycle's slack at each end: the request's stamp is taken
         // before it travels).
@@ -318,11 +316,10 @@ fn an_odrive_axis_error_stops_the_robot_and_is_latched() {
         let plant = report(&h.dir, "plant.json");
         let (t0, _) = window(&plant);
         let cmds = commands(&rec);
-        if !judged(test, &rec.stalls) {
-            return None;
-        }
+        // On a held run, only the checks that need no stall probe are judged.
+        let judged = judged(test, &rec.stalls);
         // Judged only if the fault met the robot driven (after every check below).
-        let acting = acting_at(&cmds, &b, &rec.stalls, t0, test);
+        let acting = judged && acting_at(&cmds, &b, &rec.stalls, t0, test);
         // The error bits are read for each wheel every fourth cycle.
         let last_good = last_good_feedback(&rec, u64::MAX);
         check_reaction(
@@ -386,11 +383,10 @@ fn a_silent_host_trips_the_odrive_watchdog_and_is_rearmed() {
         system.stop_cleanly();
 
         let cmds = commands(&rec);
-        if !judged(test, &rec.stalls) {
-            return None;
-        }
+        // On a held run, only the checks that need no stall probe are judged.
+        let judged = judged(test, &rec.stalls);
         // Judged only if the fault met the robot driven (after every check below).
-        let acting = acting_at(&cmds, &b, &rec.stalls, frozen, test);
+        let acting = judged && acting_at(&cmds, &b, &rec.stalls, frozen, test);
         let last_good = last_good_feedback(&rec, thawed);
         let stop = check_stop_after(&rec, &cmds, &last_good, &b);
         assert!(first_acting_after(&cmds, thawed).is_some(), "the daemon never resumed");

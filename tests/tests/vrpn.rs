@@ -142,9 +142,8 @@ fn a_vrpn_server_that_dies_and_returns_stops_then_resumes_the_robot() {
 
         // The stop: within the pose deadline (plus a frame) of the last pose before the kill.
         let cmds = commands(&rec);
-        if !judged("vrpn server returned", &rec.stalls) {
-            return None;
-        }
+        // A held run is checked for what needs no stall probe, and run again.
+        let judged = judged("vrpn server returned", &rec.stalls);
         let before: Vec<&MocapPose> =
             rec.poses.iter().map(|(_, p)| p).filter(|p| p.publish_time_ns < returned).collect();
         let last = before.last().expect("poses before the kill");
@@ -177,7 +176,16 @@ fn a_vrpn_server_that_dies_and_returns_stops_then_resumes_the_robot() {
         h.clean_dead_nodes();
         assert_eq!(h.leftovers(), Vec::<String>::new());
         let rho = plant["final_rho_m"].as_f64().unwrap();
-        if !parked_unless_held("vrpn server returned", &h.dir, &Bounds::of(&s), &rec.stalls, rho, returned) {
+        if !judged
+            || !parked_unless_held(
+                "vrpn server returned",
+                &h.dir,
+                &Bounds::of(&s),
+                &rec.stalls,
+                rho,
+                returned,
+            )
+        {
             return None;
         }
         Some(())
