@@ -2,6 +2,7 @@
 //! stalls (a real-time stall probe beside the run saw them) held the daemon, so a test counts it
 //! and does not judge it, and what a test does when the machine held every attempt.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use daemon::telemetry::{MissWindow, read_misses};
@@ -175,7 +176,13 @@ pub fn record_unjudged(test: &str, why: &str) {
     println!("{test}: NOT JUDGED: {why}");
     let slug: String = test.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }).collect();
     std::fs::create_dir_all(unjudged_dir()).expect("creating the unjudged-tests directory");
-    std::fs::write(unjudged_dir().join(slug), format!("{test}: {why}\n")).expect("naming an unjudged test");
+    // Appended: several checks of one name (a reaction's, say) may each be named.
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(unjudged_dir().join(slug))
+        .expect("naming an unjudged test");
+    writeln!(file, "{test}: {why}").expect("naming an unjudged test");
 }
 
 /// A fault the machine never let the test judge: every attempt passed the test's checks that hold
