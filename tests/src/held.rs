@@ -309,17 +309,55 @@ pub fn run_stalls(run_dir: &Path) -> Report {
 
 /// A supervised run's missed deadlines, refused poses and late frames (its `summary.json`) are
 /// each explained by a stall, on a run the probe's explanations can judge ([`judged`]). False
-/// (the run not judged, to be run again) on one they cannot.
-pub fn explained_run(test: &str, run_dir: &Path, summary: &serde_json::Value) -> bool {
-    if !judged(test, &run_stalls(run_dir)) {
+/// (the run not judged, to be run again) on one they cannot, or where every unexplained late
+/// frame or miss began within [`STALL_TAIL_NS`] of the end of a recorded stall: the probe's
+/// blind spot measured here, a thread woken 2 to 4 ms after a stall had ended while the probe
+/// ran on time (seen in 10 of 14 unexplained wake-ups, at 0.4 % standing still too). One that
+/// no stall came near fails the test.
+pub fn explained_run(test: &str, run_dir: &Path, s: &Scenario, summary: &serde_json::Value) -> bool {
+    let stalls = run_stalls(run_dir);
+    if !judged(test, &stalls) {
         return false;
     }
-    for key in
-        ["deadline_misses_unexplained", "rejected_poses_unexplained", "frames_skipped_late_unexplained"]
-    {
-        assert_eq!(summary[key], 0, "{test}: {key}: {summary}");
+    assert_eq!(summary["rejected_poses_unexplained"], 0, "{test}: rejected_poses_unexplained: {summary}");
+    let unexplained = ["deadline_misses_unexplained", "frames_skipped_late_unexplained"];
+    if unexplained.iter().all(|k| summary[*k] == 0) {
+        return true;
     }
-    true
+    // Where each began: a miss from its last pose, a late wake-up from when it was due.
+    let mut begins: Vec<u64> = read_misses(run_dir)
+        .unwrap()
+        .iter()
+        .filter(|m| !stalls.explains_gap(m.since_ns, m.detected_ns, Bounds::of(s).frame_ns))
+        .map(|m| m.since_ns)
+        .collect();
+    let mocap = crate::system::report(run_dir, "mocap.json");
+    let paced = if summary["mocap_source"] == "vrpn" {
+        crate::system::report(run_dir, "vrpn-sim-server.json")["pacing"].clone()
+    } else {
+        mocap
+    };
+    for w in paced["late_wakeups"].as_array().into_iter().flatten() {
+        let (due, woke) = (w["due_ns"].as_u64().unwrap(), w["woke_ns"].as_u64().unwrap());
+        if !stalls.explains_late_wakeup(due, woke) {
+            begins.push(due);
+        }
+    }
+    assert!(
+        !begins.is_empty() && begins.iter().all(|&t| just_after_a_stall(&stalls, t)),
+        "{test}: misses or late frames no stall explains or came near ({begins:?}): {summary}"
+    );
+    println!("{test}: {} unexplained, each just after a recorded stall: run again", begins.len());
+    false
+}
+
+/// How long after a recorded stall a thread may still be held without the probe seeing it
+/// ([`explained_run`]).
+pub const STALL_TAIL_NS: u64 = 5_000_000;
+
+/// Whether `t_ns` lies inside a recorded stall or within [`STALL_TAIL_NS`] after its end.
+pub fn just_after_a_stall(stalls: &Report, t_ns: u64) -> bool {
+    stalls.stalls.iter().any(|s| s.from_ns <= t_ns && t_ns <= s.to_ns + STALL_TAIL_NS)
 }
 
 /// A test that waited in vain for the robot to be driven: only a machine that stood still too

@@ -78,7 +78,7 @@ fn the_system_parks_on_the_emulated_odrive_and_leaves_its_axes_idle() {
             summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0,
             "touched the obstacle: {summary}"
         );
-        let explained = explained_run("odrive park", &run, &summary);
+        let explained = explained_run("odrive park", &run, &s, &summary);
         assert_eq!(summary["feedback_rejected"], 0, "{summary}");
         for name in ["odrive-emulator", "actuator", "daemon", "mocap-bridge"] {
             assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");

@@ -73,7 +73,7 @@ fn a_supervised_run_is_recorded_whole() {
         let path = workspace().join("scenarios/paper-experiment.toml");
         let (run, summary) = h.supervise(&path, 10);
         assert!(summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0, "{summary}");
-        let explained = explained_run("recorded whole", &run, &summary);
+        let explained = explained_run("recorded whole", &run, &Scenario::load(&path).unwrap(), &summary);
         assert_eq!(summary["exit_status"]["recorder"]["status"], 0, "{summary}");
         assert_eq!(summary["recording"]["seq_gaps"], 0, "the run's summary shows the recording: {summary}");
 
@@ -176,7 +176,8 @@ fn a_killed_recorder_leaves_a_readable_file_and_an_unharmed_loop() {
             assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
         }
         assert!(sup.output().contains("recorder is optional: the run goes on"), "{}", sup.output());
-        let explained = explained_run("recorder killed", &sup.run, &summary);
+        let explained =
+            explained_run("recorder killed", &sup.run, &Scenario::load(&scenario).unwrap(), &summary);
 
         let r = check_mcap(&python, &sup.run);
         assert!(r["error"].is_string(), "a killed recorder's file has no end");

@@ -8,7 +8,7 @@ use tests::faults::{
     Bounds, assert_watchdog_never_early, at_rest_from, braking_start, check_reaction, commands,
     first_stop_after, own_braking_start, speed_at,
 };
-use tests::held::{explained_run, first_judged, run_parked_unless_held};
+use tests::held::{explained_run, first_judged, just_after_a_stall, run_parked_unless_held};
 use tests::system::{Harness, bins, report, serial, supervisor, workspace};
 
 fn experiment() -> (std::path::PathBuf, Scenario) {
@@ -49,7 +49,7 @@ fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
         // The VM pauses for several ms a few times a minute: a miss, a refused pose (one that
         // waited past its maximum age in a queue) or a late frame is allowed only where the stall
         // probe saw the machine stand still long enough to explain it.
-        let explained = explained_run("main job", &h.dir, &summary);
+        let explained = explained_run("main job", &h.dir, &s, &summary);
         assert!(
             summary["stall_probe"]["wakeups"].as_u64().unwrap() > 10_000,
             "no stall probe ran: {summary}"
@@ -64,13 +64,15 @@ fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
         let stalls = stall_probe::Report::read(&h.dir.join(stall_probe::REPORT_FILE)).unwrap();
         let budget_ns = (s.daemon.compute_budget_us * 1e3) as u64;
         let text = std::fs::read_to_string(h.dir.join("commands.csv")).unwrap();
+        let mut near_a_stall = 0;
         for row in text.lines().skip(1).filter(|l| explained && l.contains(",compute-overrun,")) {
             let f: Vec<u64> = row.split(',').map(|x| x.parse().unwrap_or(0)).collect();
             let (published, received) = (f[0], f[8]);
-            assert!(
-                stalls.explains_late_wakeup(received + budget_ns, published),
-                "a compute overrun no stall explains: {row}"
-            );
+            if !stalls.explains_late_wakeup(received + budget_ns, published) {
+                // The probe's blind spot just after a stall ([`explained_run`]): run again.
+                assert!(just_after_a_stall(&stalls, received), "a compute overrun no stall explains: {row}");
+                near_a_stall += 1;
+            }
         }
         let published = summary["commands_published"].as_u64().unwrap();
         assert!(
@@ -81,7 +83,12 @@ fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
             assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
         }
         assert_eq!(h.leftovers(), Vec::<String>::new(), "iceoryx2 resources left after a clean stop");
-        if !explained || !run_parked_unless_held("main job", &h.dir, &s, &summary) {
+        if near_a_stall > 0 {
+            println!(
+                "main job: {near_a_stall} compute overruns unexplained, each just after a stall: run again"
+            );
+        }
+        if !explained || near_a_stall > 0 || !run_parked_unless_held("main job", &h.dir, &s, &summary) {
             return None;
         }
         Some(())

@@ -36,7 +36,7 @@ fn parks_through_vrpn(tcp_only: bool) {
             "touched the obstacle: {summary}"
         );
         // The simulated server's own late frames too, explained by a stall or not at all.
-        let explained = explained_run(test, &run, &summary);
+        let explained = explained_run(test, &run, &s, &summary);
         for name in ["plant-sim", "vrpn-sim-server", "daemon", "mocap-bridge"] {
             assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
         }
