@@ -548,9 +548,6 @@ fn daemon_compute_overrun() {
             "{name}: late command acted on"
         );
     };
-    // An injected delay replaces a command only where the daemon would have acted: a machine
-    // that kept it stopped ([`HELD_MISSES`] pose timeouts a stall explains) leaves too few to
-    // judge.
     let enough = |run: &Run| {
         // It recovers from each overrun: it acts again, unless the machine held it to the end.
         let misses = read_misses(&run._h.dir).unwrap();
@@ -562,17 +559,11 @@ fn daemon_compute_overrun() {
                 r.publish_time_ns
             );
         }
+        // run_with judges only attempts the machine held fewer than HELD_MISSES times, and those
+        // leave enough acting steps for 10 overruns.
         let overruns = run.daemon["overruns"].as_u64().unwrap();
-        if overruns >= 10 {
-            return Some(overruns);
-        }
-        let held = held_misses(&run._h.dir, &run.b, &run.rec.stalls);
-        assert!(
-            held >= HELD_MISSES,
-            "{name}: only {overruns} overruns, and the machine held the daemon {held} times"
-        );
-        println!("{name}: only {overruns} overruns, the machine held the daemon {held} times");
-        None
+        assert!(overruns >= 10, "{name}: only {overruns} overruns");
+        Some(overruns)
     };
     let Some((run, overruns)) = run_with(name, "", 3.0, &args, always, enough) else {
         return;
