@@ -43,16 +43,6 @@ impl Drive {
         }
     }
 
-    /// [`Drive::at`], counting and logging a TRACK that has just run out of validity.
-    pub fn expire(self, now_ns: u64, expiries: &mut u64) -> Self {
-        let in_force = self.at(now_ns);
-        if in_force != self {
-            *expiries += 1;
-            tracing::warn!(valid_until_ns = self.valid_until_ns, "TRACK expired: braking");
-        }
-        in_force
-    }
-
     /// The drive in force at `now_ns`: a TRACK past its validity brakes, whatever follows it.
     pub fn at(self, now_ns: u64) -> Self {
         if self.mode == PlantMode::Track && now_ns > self.valid_until_ns {

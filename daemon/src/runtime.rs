@@ -1,12 +1,12 @@
-//! The real-time loop: wait for a pose, validate, control, publish, in one thread. It does not
-//! allocate, lock, block on I/O or log: everything it has to say goes to the telemetry thread
-//! through a bounded channel, and what does not fit is counted as dropped.
+//! The daemon's shell: the real-time loop around [`DaemonCore`], in one thread. It waits, reads
+//! `CLOCK_MONOTONIC`, and moves samples between the core and iceoryx2; the decisions are the
+//! core's. It does not allocate, lock, block on I/O or log: what the core says goes to the
+//! telemetry thread through a bounded channel, and what does not fit is counted as dropped.
 //!
-//! It blocks on the pose listener until the next pose or its next deadline (the pose deadline,
-//! or the next repeated STOP), whichever comes first ([`Receiver::wait_until`]; why not an
-//! iceoryx2 WaitSet is measured there).
+//! It blocks on the pose listener until the next pose or the core's next deadline (the pose
+//! deadline, or the next repeated STOP), whichever comes first ([`Receiver::wait_until`]; why
+//! not an iceoryx2 WaitSet is measured there).
 
-use std::cell::Cell;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -16,10 +16,11 @@ use crossbeam_channel::TrySendError;
 use ipc_types::clock::{monotonic_ns, spin_then_block};
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, MocapPose, StopReason, TorqueCommand};
 use ipc_types::nodes;
-use ipc_types::services::{Ipc, Receiver, Sender};
+use ipc_types::services::{Ipc, IpcError, Receiver, Sender};
 use scenario::{Scenario, WaitStrategy};
 
-use crate::safety::{SafetyLoop, Snapshot, Telemetry};
+use crate::core::{DaemonCore, DaemonIo, TransportCounts};
+use crate::events::{Input, SampleId, Snapshot, Taken, Telemetry};
 use crate::telemetry;
 use controller::ControllerKind;
 
@@ -77,11 +78,20 @@ pub fn run_observed(
     let telemetry =
         telemetry::spawn(rx, opts.run_dir.clone(), Duration::from_secs_f64(1.0 / d.status_rate_hz))?;
 
-    let mut core = SafetyLoop::new(scenario, kind);
-    let ports = Ports { commands: &commands, poses: &poses, feedback: &feedback };
-    let mut sink = Sink { tx, dropped: 0, disconnected: false };
-    let result = run_loop(&mut core, &ports, scenario, opts, shutdown, &mut sink, after_cycle);
-    drop(sink);
+    let mut core = DaemonCore::new(scenario, kind);
+    let mut shell = Shell {
+        poses: &poses,
+        feedback: &feedback,
+        commands: &commands,
+        tx,
+        dropped: 0,
+        disconnected: false,
+        error: None,
+        journal: opts.run_dir.is_some(),
+        opts,
+    };
+    let result = run_loop(&mut core, &mut shell, scenario, shutdown, after_cycle);
+    drop(shell);
     let telemetry = telemetry.join().map_err(|_| anyhow::anyhow!("the telemetry thread panicked"))?;
     let last = result?;
     Ok(RunSummary { last, status_published: telemetry? })
@@ -108,21 +118,24 @@ impl Drop for StopOnExit<'_> {
     }
 }
 
-struct Ports<'a> {
-    commands: &'a Sender<TorqueCommand>,
+/// The core's [`DaemonIo`] in the real process: `CLOCK_MONOTONIC`, iceoryx2, and the telemetry
+/// channel, which never blocks (what does not fit is counted; a telemetry thread that is gone is
+/// noticed, and the loop then stops: nobody would see what it does). A transport error is kept
+/// and ends the loop after the wake-up.
+struct Shell<'a> {
     poses: &'a Receiver<MocapPose>,
     feedback: &'a Receiver<ActuatorFeedback>,
-}
-
-/// The loop's end of the telemetry channel: never blocks; what does not fit is counted, and a
-/// telemetry thread that is gone is noticed (the loop then stops: nobody would see what it does).
-struct Sink {
+    commands: &'a Sender<TorqueCommand>,
     tx: crossbeam_channel::Sender<Telemetry>,
     dropped: u64,
     disconnected: bool,
+    error: Option<IpcError>,
+    /// Journal every input (with a run directory to write it to).
+    journal: bool,
+    opts: &'a Options,
 }
 
-impl Sink {
+impl Shell<'_> {
     fn send(&mut self, e: Telemetry) {
         match self.tx.try_send(e) {
             Ok(()) => {}
@@ -130,110 +143,129 @@ impl Sink {
             Err(TrySendError::Disconnected(_)) => self.disconnected = true,
         }
     }
+
+    fn journal(&mut self, input: Input) {
+        if self.journal {
+            self.send(Telemetry::Input(input));
+        }
+    }
+
+    /// The next sample of `from`, stamped as taken; a receive error is kept and ends the loop.
+    fn take<T: Message>(&mut self, from: fn(&Self) -> &Receiver<T>) -> Option<(T, u64)> {
+        match from(self).receive() {
+            Ok(Some(sample)) => Some((sample, monotonic_ns())),
+            Ok(None) => None,
+            Err(e) => {
+                self.error.get_or_insert(e);
+                None
+            }
+        }
+    }
+}
+
+impl DaemonIo for Shell<'_> {
+    fn now_ns(&mut self) -> u64 {
+        let now = monotonic_ns();
+        self.journal(Input::Clock(now));
+        now
+    }
+
+    fn next_pose(&mut self) -> Option<(MocapPose, u64)> {
+        let taken = self.take(|s| s.poses);
+        self.journal(Input::Pose(taken.map(|(p, at_ns)| Taken { id: pose_id(&p), at_ns })));
+        taken
+    }
+
+    fn next_feedback(&mut self) -> Option<(ActuatorFeedback, u64)> {
+        let taken = self.take(|s| s.feedback);
+        self.journal(Input::Feedback(taken.map(|(f, at_ns)| Taken { id: feedback_id(&f), at_ns })));
+        taken
+    }
+
+    fn publish(&mut self, cmd: &TorqueCommand) {
+        if let Err(e) = self.commands.send(cmd) {
+            self.error.get_or_insert(e);
+        }
+    }
+
+    fn telemetry(&mut self, event: Telemetry) {
+        self.send(event);
+    }
+
+    fn after_step(&mut self, step: u64) {
+        let o = self.opts;
+        if o.inject_panic_after == Some(step) {
+            panic!("FAULT INJECTION: panic after {step} control steps");
+        }
+        if let Some(delay) = o.inject_compute_delay.filter(|_| step % o.inject_every.max(1) == 0) {
+            let until = monotonic_ns() + delay.as_nanos() as u64;
+            while monotonic_ns() < until {
+                std::hint::spin_loop();
+            }
+        }
+    }
+
+    fn transport_counts(&self) -> TransportCounts {
+        TransportCounts {
+            poses_from_unpaired: self.poses.refused(),
+            feedback_from_unpaired: self.feedback.refused(),
+            telemetry_dropped: self.dropped,
+        }
+    }
+}
+
+/// A pose's name in a recording: its frame and publish stamp.
+pub fn pose_id(p: &MocapPose) -> SampleId {
+    SampleId { number: p.frame, stamp_ns: p.publish_time_ns }
+}
+
+/// A feedback's name in a recording: its number and stamp.
+pub fn feedback_id(f: &ActuatorFeedback) -> SampleId {
+    SampleId { number: f.seq, stamp_ns: f.time_ns }
 }
 
 fn run_loop(
-    core: &mut SafetyLoop,
-    ports: &Ports,
+    core: &mut DaemonCore,
+    shell: &mut Shell,
     scenario: &Scenario,
-    opts: &Options,
     shutdown: &AtomicBool,
-    sink: &mut Sink,
     after_cycle: &mut dyn FnMut(u64),
 ) -> anyhow::Result<Snapshot> {
     let d = &scenario.daemon;
-    let frame_ns = (1e9 / scenario.timing.control_rate_hz) as u64;
     let spin_window_ns = (d.spin_window_us * 1e3) as u64;
-    let status_period_ns = (1e9 / d.status_rate_hz) as u64;
-
-    let published = Cell::new(0u64);
-    let mut steps = 0u64;
-    let mut next_status_ns = monotonic_ns();
-    let mut last_pose_ns = 0u64;
-
-    let publish = |core: &mut SafetyLoop, cmd: TorqueCommand, sink: &mut Sink| -> anyhow::Result<()> {
-        let cmd = core.seal(cmd, monotonic_ns(), &mut |e| sink.send(e));
-        ports.commands.send(&cmd)?;
-        published.set(published.get() + 1);
-        sink.send(Telemetry::Command(cmd));
-        Ok(())
-    };
-
     while !shutdown.load(Ordering::Relaxed) {
-        if sink.disconnected {
+        if shell.disconnected {
             anyhow::bail!("the telemetry thread is gone: stopping");
         }
-        let wake_ns = core.next_wakeup_ns().min(next_status_ns);
+        let wake_ns = core.next_wakeup_ns();
         // Spin-then-block: busy-poll the subscriber in a window around the next pose's expected
         // arrival, so it is picked up without a scheduler wake-up; block otherwise.
-        if d.wait_strategy == WaitStrategy::SpinThenBlock && last_pose_ns != 0 {
-            let expected_ns = last_pose_ns + frame_ns;
-            spin_then_block(
-                |t| ports.poses.wait_until(t),
-                || ports.poses.has_samples(),
-                expected_ns.saturating_sub(spin_window_ns),
-                expected_ns + spin_window_ns,
-                wake_ns,
-            )?;
-            ports.poses.drain_events();
-        } else {
-            ports.poses.wait_until(wake_ns)?;
-        }
-        // Deadlines first, against the state before this wake-up: a daemon woken late (held
-        // up, or the machine paused) has missed the deadline itself, whatever waits in its queue.
-        if let Some(cmd) = core.timers(monotonic_ns(), &mut |e| sink.send(e)) {
-            publish(core, cmd, sink)?;
-        }
-
-        // Poses first: their receive time is taken before anything else delays it.
-        while let Some(pose) = ports.poses.receive()? {
-            let received = monotonic_ns();
-            last_pose_ns = received;
-            core.pose(&pose, received, &mut |e| sink.send(e));
-        }
-        while let Some(fb) = ports.feedback.receive()? {
-            core.feedback(fb, monotonic_ns(), &mut |e| sink.send(e));
-        }
-        if let Some(cmd) = core.control(&mut |e| sink.send(e)) {
-            steps += 1;
-            if opts.inject_panic_after == Some(steps) {
-                panic!("FAULT INJECTION: panic after {steps} control steps");
+        match core.next_expected_input_ns().filter(|_| d.wait_strategy == WaitStrategy::SpinThenBlock) {
+            Some(expected_ns) => {
+                spin_then_block(
+                    |t| shell.poses.wait_until(t),
+                    || shell.poses.has_samples(),
+                    expected_ns.saturating_sub(spin_window_ns),
+                    expected_ns + spin_window_ns,
+                    wake_ns,
+                )?;
+                shell.poses.drain_events();
             }
-            if let Some(delay) = opts.inject_compute_delay.filter(|_| steps % opts.inject_every.max(1) == 0) {
-                let until = monotonic_ns() + delay.as_nanos() as u64;
-                while monotonic_ns() < until {
-                    std::hint::spin_loop();
-                }
+            None => {
+                shell.poses.wait_until(wake_ns)?;
             }
-            publish(core, cmd, sink)?;
         }
-        if let Some(cmd) = core.timers(monotonic_ns(), &mut |e| sink.send(e)) {
-            publish(core, cmd, sink)?;
+        shell.journal(Input::Wake);
+        core.wake(shell);
+        if let Some(e) = shell.error.take() {
+            return Err(e.into());
         }
-        let now = monotonic_ns();
-        if now >= next_status_ns {
-            next_status_ns = now + status_period_ns;
-            let s = snapshot(core, ports, published.get(), sink.dropped, now);
-            sink.send(Telemetry::Snapshot(s));
-        }
-        after_cycle(published.get());
+        after_cycle(core.published());
     }
-    let cmd = core.shutdown(monotonic_ns(), &mut |e| sink.send(e));
-    publish(core, cmd, sink)?;
-    let last = snapshot(core, ports, published.get(), sink.dropped, monotonic_ns());
-    sink.send(Telemetry::Snapshot(last));
-    Ok(last)
-}
-
-fn snapshot(core: &SafetyLoop, ports: &Ports, published: u64, dropped: u64, at_ns: u64) -> Snapshot {
-    Snapshot {
-        counters: *core.counters(),
-        commands_published: published,
-        telemetry_dropped: dropped,
-        poses_from_unpaired: ports.poses.refused(),
-        feedback_from_unpaired: ports.feedback.refused(),
-        mode: core.mode() as u8,
-        stop_reason: core.stop_reason() as u8,
-        at_ns,
+    shell.journal(Input::Shutdown);
+    let last = core.shutdown(shell);
+    match shell.error.take() {
+        Some(e) => Err(e.into()),
+        None => Ok(last),
     }
 }

@@ -1,16 +1,17 @@
 //! The daemon's decision logic, free of transport: which poses to trust, when to stop, when to
-//! resume, and the command for every fresh pose. The real-time loop ([`crate::runtime`]) feeds
-//! it samples and clock readings and publishes what it returns; tests drive it directly.
+//! resume, and the command for every fresh pose. The core ([`crate::core`]) calls it in the
+//! one order of a wake-up, with the samples and clock readings its shell gives it.
 //!
 //! Modes: TRACK (the controller's torques), HOLD (parked: the plant brakes and holds) and STOP
 //! (brake; a fault or no trustworthy data). STOP is entered at once on any fault and left only
 //! after `resume_after_valid_poses` consecutive cycles with a valid pose and fresh feedback.
 
 use ipc_types::messages::{
-    ActuatorFeedback, CommandMode, Message, MocapPose, PlantMode, REJECT_REASONS, RejectReason, StopReason,
-    TorqueCommand, quality,
+    ActuatorFeedback, CommandMode, Message, MocapPose, PlantMode, RejectReason, StopReason, TorqueCommand,
+    quality,
 };
 
+use crate::events::{Counters, Telemetry};
 use crate::validation::{Limits, PoseValidator, ms_to_ns};
 use controller::transform::{WheelSpeeds, body_velocity};
 use controller::{ActiveRegion, Controller, ControllerKind, Measurement};
@@ -46,78 +47,13 @@ impl Params {
     }
 }
 
-/// What the daemon counts (published in its status, written to its summary).
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
-pub struct Counters {
-    pub poses_accepted: u64,
-    pub poses_rejected: u64,
-    pub rejected_by_reason: [u64; REJECT_REASONS],
-    /// Accepted poses overtaken by a newer one before the loop got to them.
-    pub poses_superseded: u64,
-    pub deadline_misses: u64,
-    pub overruns: u64,
-    pub stop_events: u64,
-    pub feedback_stale: u64,
-    /// Wheel feedback refused: wrong layout, non-finite, out of range, from the future or not
-    /// newer than the last.
-    pub feedback_rejected: u64,
-    /// Commands with a torque beyond the actuator's limit (the motors will saturate, and the
-    /// barrier condition the controller computed no longer holds as computed).
-    pub saturated_commands: u64,
-    /// `safe`: commands the filter limited with its braking backup, and commands for which not
-    /// even braking passed its check (the brake was sent).
-    pub backup_commands: u64,
-    pub backup_infeasible: u64,
-}
-
-/// What the loop tells its telemetry thread. `Copy`, so handing it over never allocates.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Telemetry {
-    Command(TorqueCommand),
-    Rejected {
-        frame: u64,
-        reason: RejectReason,
-        capture_ns: u64,
-        at_ns: u64,
-    },
-    FeedbackRejected {
-        seq: u64,
-        why: &'static str,
-        at_ns: u64,
-    },
-    Transition {
-        from: CommandMode,
-        to: CommandMode,
-        reason: StopReason,
-        at_ns: u64,
-    },
-    /// No pose was accepted between `since_ns` (the capture of the last accepted pose, or the
-    /// previous missed deadline) and `detected_ns`: `periods` pose deadlines passed.
-    DeadlineMiss {
-        since_ns: u64,
-        detected_ns: u64,
-        periods: u64,
-    },
-    /// The loop's counters, sent at the status rate.
-    Snapshot(Snapshot),
-}
-
-/// The loop's state for the status message and the run summary.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
-pub struct Snapshot {
-    #[serde(flatten)]
-    pub counters: Counters,
-    pub commands_published: u64,
-    pub telemetry_dropped: u64,
-    /// Samples refused because a publisher other than this run's bridge (or plant) sent them.
-    pub poses_from_unpaired: u64,
-    pub feedback_from_unpaired: u64,
-    #[serde(skip)]
-    pub mode: u8,
-    #[serde(skip)]
-    pub stop_reason: u8,
-    #[serde(skip)]
-    pub at_ns: u64,
+/// How long after its pose's capture a TRACK of `kind` stays valid [ns]: a `safe` command for
+/// its hold only (the period plus `safe.hold_allowance_ms`), the paper's for `pose_max_age_ms`.
+pub fn command_validity_ns(scenario: &scenario::Scenario, kind: ControllerKind) -> u64 {
+    match kind {
+        ControllerKind::Safe => (scenario.safe.hold_s(scenario.timing.control_rate_hz) * 1e9) as u64,
+        _ => ms_to_ns(scenario.daemon.pose_max_age_ms),
+    }
 }
 
 pub struct SafetyLoop {
@@ -173,10 +109,7 @@ impl SafetyLoop {
             last_publish_ns: 0,
             seq: 0,
             counters: Counters::default(),
-            command_validity_ns: match kind {
-                ControllerKind::Safe => (scenario.safe.hold_s(scenario.timing.control_rate_hz) * 1e9) as u64,
-                _ => ms_to_ns(scenario.daemon.pose_max_age_ms),
-            },
+            command_validity_ns: command_validity_ns(scenario, kind),
         }
     }
 
@@ -278,11 +211,13 @@ impl SafetyLoop {
             self.enter_stop(StopReason::FeedbackStale, received, sink);
             return Some(self.stop_command(self.reason, Some((&pose, received))));
         };
+        if self.mode == CommandMode::Stop && !self.streaming {
+            // A pose taken just before its stream's end (in the same wake-up): answered with the
+            // STOP, and not counted towards the next stream's run of valid poses.
+            return Some(self.stop_command(self.reason, Some((&pose, received))));
+        }
         self.valid_run = self.valid_run.saturating_add(1);
         if self.mode == CommandMode::Stop {
-            if !self.streaming {
-                return Some(self.stop_command(self.reason, Some((&pose, received))));
-            }
             if self.valid_run < self.p.resume_after_valid_poses {
                 self.transition(CommandMode::Stop, StopReason::Recovering, received, sink);
                 return Some(self.stop_command(StopReason::Recovering, Some((&pose, received))));
@@ -485,334 +420,5 @@ impl SafetyLoop {
             self.mode = to;
             self.reason = reason;
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use ipc_types::messages::quality;
-
-    const FRAME: u64 = 3_030_303;
-    const T0: u64 = 10_000_000_000;
-
-    fn scenario() -> scenario::Scenario {
-        scenario::Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-experiment.toml"))
-            .unwrap()
-    }
-
-    struct Rig {
-        core: SafetyLoop,
-        frame: u64,
-        now: u64,
-        events: Vec<Telemetry>,
-    }
-
-    impl Rig {
-        fn new() -> Self {
-            Self::with(scenario())
-        }
-
-        fn with(s: scenario::Scenario) -> Self {
-            Self {
-                core: SafetyLoop::new(&s, ControllerKind::ClfCbfQp),
-                frame: 0,
-                now: T0,
-                events: Vec::new(),
-            }
-        }
-
-        /// One frame: fresh feedback, a pose (valid unless `bad`), control, timers.
-        fn tick(&mut self, bad: bool) -> Vec<TorqueCommand> {
-            self.now += FRAME;
-            self.fresh_feedback();
-            self.pose_only(bad)
-        }
-
-        /// A frame's pose without new feedback.
-        fn pose_only(&mut self, bad: bool) -> Vec<TorqueCommand> {
-            let pose = self.next_pose(self.now, bad);
-            self.wake_up(&[pose])
-        }
-
-        /// The stream's next frame, captured at `capture_ns`.
-        fn next_pose(&mut self, capture_ns: u64, bad: bool) -> MocapPose {
-            self.frame += 1;
-            MocapPose {
-                layout_version: MocapPose::LAYOUT_VERSION,
-                stream_id: 1,
-                frame: self.frame,
-                capture_time_ns: capture_ns,
-                x: if bad { f64::NAN } else { -1.0 },
-                y: 1.0,
-                quality: quality::VALID,
-                ..Default::default()
-            }
-        }
-
-        fn fresh_feedback(&mut self) {
-            let fb = ActuatorFeedback {
-                layout_version: ActuatorFeedback::LAYOUT_VERSION,
-                time_ns: self.now,
-                ..Default::default()
-            };
-            self.core.feedback(fb, self.now, &mut |e| self.events.push(e));
-        }
-
-        fn transitions(&self) -> usize {
-            self.events.iter().filter(|e| matches!(e, Telemetry::Transition { .. })).count()
-        }
-
-        /// One wake-up in the runtime's order: deadlines against the state before it, the poses,
-        /// the control step, the timers again; each command sealed as it is produced.
-        fn wake_up(&mut self, poses: &[MocapPose]) -> Vec<TorqueCommand> {
-            let (core, events, now) = (&mut self.core, &mut self.events, self.now);
-            let mut out = Vec::new();
-            let mut seal = |core: &mut SafetyLoop, c: Option<TorqueCommand>, events: &mut Vec<Telemetry>| {
-                if let Some(c) = c {
-                    out.push(core.seal(c, now, &mut |e| events.push(e)));
-                }
-            };
-            let c = core.timers(now, &mut |e| events.push(e));
-            seal(core, c, events);
-            for p in poses {
-                core.pose(p, now, &mut |e| events.push(e));
-            }
-            let c = core.control(&mut |e| events.push(e));
-            seal(core, c, events);
-            let c = core.timers(now, &mut |e| events.push(e));
-            seal(core, c, events);
-            out
-        }
-
-        /// Time passes with nothing arriving.
-        fn silence(&mut self, ns: u64) -> Vec<TorqueCommand> {
-            self.now += ns;
-            self.wake_up(&[])
-        }
-
-        fn acting(&mut self) -> bool {
-            let cmds = self.tick(false);
-            cmds.iter().any(|c| c.mode == CommandMode::Track as u8)
-        }
-    }
-
-    fn resumed_rig() -> Rig {
-        resumed(Rig::new())
-    }
-
-    fn resumed(mut r: Rig) -> Rig {
-        for _ in 0..40 {
-            r.tick(false);
-        }
-        assert_eq!(r.core.mode(), CommandMode::Track);
-        r
-    }
-
-    #[test]
-    fn starts_stopped_and_tracks_after_the_run_of_valid_poses() {
-        let mut r = Rig::new();
-        let resume = scenario().daemon.resume_after_valid_poses;
-        for i in 1..resume {
-            assert!(!r.acting(), "acted after {i} poses");
-        }
-        assert!(r.acting(), "no TRACK after {resume} valid poses");
-    }
-
-    #[test]
-    fn missing_poses_stop_at_the_deadline_and_repeat() {
-        let mut r = resumed_rig();
-        assert!(r.silence(9_000_000).is_empty(), "STOP before the deadline");
-        let stop = r.silence(1_100_000);
-        assert_eq!(stop.len(), 1);
-        assert_eq!(stop[0].stop_reason, StopReason::PoseTimeout as u8);
-        assert_eq!(r.core.counters().deadline_misses, 1);
-        let repeated = r.silence(10_000_000);
-        assert_eq!(repeated.first().map(|c| c.mode), Some(CommandMode::Stop as u8), "STOP not repeated");
-    }
-
-    #[test]
-    fn rejected_poses_stop_after_the_configured_run() {
-        // With the default 10 ms deadline the pose timeout comes first (three frames); a longer
-        // deadline lets the run of rejections decide.
-        let mut s = scenario();
-        s.daemon.pose_deadline_ms = 100.0;
-        let mut r = resumed(Rig::with(s));
-        let max = scenario().daemon.max_consecutive_rejections;
-        for _ in 1..max {
-            assert!(r.tick(true).is_empty(), "a rejected pose produced a command");
-        }
-        let stop = r.tick(true);
-        assert_eq!(stop[0].stop_reason, StopReason::TooManyRejections as u8);
-        assert_eq!(r.core.counters().poses_rejected, max as u64);
-    }
-
-    #[test]
-    fn stale_feedback_stops_by_its_own_deadline() {
-        let mut r = resumed_rig();
-        // Feedback stops while poses go on: the STOP comes when the feedback expires, between
-        // two poses, not at the next one.
-        let last_fb = r.now;
-        let max_age = (scenario().daemon.feedback_max_age_ms * 1e6) as u64;
-        while r.now + FRAME <= last_fb + max_age {
-            r.now += FRAME;
-            assert!(r.pose_only(false).iter().all(|c| c.mode == CommandMode::Track as u8));
-        }
-        assert_eq!(r.core.next_wakeup_ns(), last_fb + max_age + 1);
-        let stop = r.silence(last_fb + max_age + 1 - r.now);
-        assert_eq!(stop[0].stop_reason, StopReason::FeedbackStale as u8);
-    }
-
-    #[test]
-    fn an_overrun_replaces_the_command_by_stop() {
-        let mut r = resumed_rig();
-        r.now += FRAME;
-        r.frame += 1;
-        let mut sink = |_| {};
-        r.fresh_feedback();
-        let pose = MocapPose {
-            layout_version: MocapPose::LAYOUT_VERSION,
-            stream_id: 1,
-            frame: r.frame,
-            capture_time_ns: r.now,
-            x: -1.0,
-            y: 1.0,
-            quality: quality::VALID,
-            ..Default::default()
-        };
-        r.core.pose(&pose, r.now, &mut sink);
-        let cmd = r.core.control(&mut sink).unwrap();
-        assert_eq!(cmd.mode, CommandMode::Track as u8);
-        let budget = (scenario().daemon.compute_budget_us * 1e3) as u64;
-        let sealed = r.core.seal(cmd, r.now + budget + 1, &mut sink);
-        assert_eq!(sealed.mode, CommandMode::Stop as u8);
-        assert_eq!(sealed.stop_reason, StopReason::ComputeOverrun as u8);
-        assert_eq!(sealed.seq, cmd.seq, "the STOP takes the number of the command it replaces");
-        assert_eq!(r.core.counters().overruns, 1);
-        // A fault like any other: the mode is STOP, it counts as a stop, and leaving it needs
-        // the run of valid poses.
-        assert_eq!(r.core.mode(), CommandMode::Stop);
-        assert_eq!(r.core.counters().stop_events, 1);
-        for i in 1..scenario().daemon.resume_after_valid_poses {
-            assert!(!r.acting(), "acted {i} poses after an overrun");
-        }
-        assert!(r.acting());
-    }
-
-    #[test]
-    fn bad_wheel_feedback_is_refused_counted_and_never_used() {
-        let mut r = resumed_rig();
-        let good = ActuatorFeedback {
-            layout_version: ActuatorFeedback::LAYOUT_VERSION,
-            time_ns: r.now,
-            ..Default::default()
-        };
-        let bad = [
-            ActuatorFeedback { wheel_speed_l: f64::NAN, ..good },
-            ActuatorFeedback { wheel_speed_r: 1e4, ..good },
-            ActuatorFeedback { time_ns: r.now + 50_000_000, ..good },
-            ActuatorFeedback { time_ns: r.now - 1, ..good },
-            ActuatorFeedback { layout_version: 99, ..good },
-        ];
-        let mut sink = |_| {};
-        for fb in bad {
-            r.core.feedback(fb, r.now, &mut sink);
-        }
-        assert_eq!(r.core.counters().feedback_rejected, bad.len() as u64);
-        // Only bad feedback from here on: it goes stale and the daemon stops.
-        let max_age = (scenario().daemon.feedback_max_age_ms * 1e6) as u64;
-        let end = r.now + max_age + 2 * FRAME;
-        while r.now < end {
-            r.now += FRAME;
-            r.core.feedback(
-                ActuatorFeedback { wheel_speed_l: f64::INFINITY, time_ns: r.now, ..good },
-                r.now,
-                &mut sink,
-            );
-            r.pose_only(false);
-        }
-        assert_eq!(r.core.mode(), CommandMode::Stop);
-        assert_eq!(r.core.stop_reason(), StopReason::FeedbackStale);
-    }
-
-    #[test]
-    fn a_pose_that_waited_in_a_queue_does_not_push_the_deadline_forward() {
-        let mut r = resumed_rig();
-        // Captured one frame after the last, received 5 ms after its capture (still inside the
-        // last pose's deadline, so no miss yet).
-        r.now += FRAME;
-        let capture = r.now;
-        r.now += 5_000_000;
-        r.fresh_feedback();
-        let p = r.next_pose(capture, false);
-        r.wake_up(&[p]);
-        let deadline = capture + (scenario().daemon.pose_deadline_ms * 1e6) as u64;
-        assert!(r.core.next_wakeup_ns() <= deadline);
-        let stop = r.silence(deadline - r.now);
-        assert_eq!(stop.first().map(|c| c.stop_reason), Some(StopReason::PoseTimeout as u8));
-    }
-
-    #[test]
-    fn a_daemon_woken_past_its_deadline_stops_before_acting_on_its_queue() {
-        let mut r = resumed_rig();
-        // Held up for 100 ms (SIGSTOP, a paused machine); meanwhile poses queued up, the newest
-        // captured just now, and feedback is fresh.
-        r.now += 100_000_000;
-        r.fresh_feedback();
-        let queued: Vec<MocapPose> = (0..3).rev().map(|k| r.next_pose(r.now - k * FRAME, false)).collect();
-        let cmds = r.wake_up(&queued);
-        assert!(cmds.iter().all(|c| c.mode == CommandMode::Stop as u8), "acted at once: {cmds:?}");
-        assert_eq!(cmds[0].stop_reason, StopReason::PoseTimeout as u8);
-        assert!(r.core.counters().deadline_misses >= 9, "{:?}", r.core.counters());
-        assert!(
-            r.events.iter().any(|e| matches!(e, Telemetry::DeadlineMiss { periods, .. } if *periods >= 9))
-        );
-        for i in 2..scenario().daemon.resume_after_valid_poses {
-            assert!(!r.acting(), "acted {i} poses after the stall");
-        }
-        assert!(r.acting());
-    }
-
-    #[test]
-    fn a_stop_entered_in_the_control_step_is_published_once() {
-        let mut r = Rig::new();
-        assert_eq!(r.silence(0).len(), 1, "the first wake-up sends the initial STOP");
-        // A pose without any wheel feedback: the control step stops (feedback stale).
-        r.now += FRAME;
-        let cmds = r.pose_only(false);
-        assert_eq!(cmds.len(), 1, "{cmds:?}");
-        assert_eq!(cmds[0].stop_reason, StopReason::FeedbackStale as u8);
-    }
-
-    #[test]
-    fn one_outage_is_one_transition_and_recovering_is_the_reason_while_it_clears() {
-        let mut r = resumed_rig();
-        let before = r.transitions();
-        // 200 ms of rejected frames: the deadline and the run of rejections both fire, again
-        // and again; the reason stays that of the first.
-        for _ in 0..66 {
-            r.tick(true);
-        }
-        assert_eq!(r.transitions() - before, 1, "{:?}", &r.events[before..]);
-        assert_eq!(r.core.stop_reason(), StopReason::PoseTimeout);
-        r.tick(false);
-        assert_eq!(r.core.stop_reason(), StopReason::Recovering);
-        assert_eq!(r.core.mode(), CommandMode::Stop);
-    }
-
-    #[test]
-    fn end_of_stream_stops_at_once_without_a_deadline_miss() {
-        let mut r = resumed_rig();
-        let end = MocapPose {
-            layout_version: MocapPose::LAYOUT_VERSION,
-            quality: quality::END_OF_STREAM,
-            ..Default::default()
-        };
-        let mut sink = |_| {};
-        r.core.pose(&end, r.now, &mut sink);
-        let stop = r.core.timers(r.now, &mut sink).unwrap();
-        assert_eq!(stop.stop_reason, StopReason::SourceEnded as u8);
-        r.silence(100_000_000);
-        assert_eq!(r.core.counters().deadline_misses, 0);
     }
 }

@@ -1,10 +1,11 @@
 //! The telemetry thread: everything the real-time loop must not do itself. It logs transitions
-//! and rejections, records every command to `commands.csv` in the run directory, and publishes
-//! the status message with the loop's counters and compute-time percentiles.
+//! and rejections, writes the run directory's files ([`RunFiles`]: every command to
+//! `commands.csv`, the missed deadlines, the rejected poses, the journal of the core's inputs),
+//! and publishes the status message with the loop's counters and compute-time percentiles.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -14,9 +15,11 @@ use ipc_types::messages::{CommandMode, DaemonStatus, Message, StopReason, Torque
 use ipc_types::nodes;
 use ipc_types::services::Ipc;
 
-use crate::safety::{Snapshot, Telemetry};
+use crate::events::{Snapshot, Telemetry};
 
-/// Header of `commands.csv`, one row per published command.
+/// Every published command, one row each.
+pub const COMMANDS_FILE: &str = "commands.csv";
+/// Header of [`COMMANDS_FILE`].
 pub const CSV_HEADER: &str = "publish_time_ns,seq,mode,stop_reason,region,pose_frame,pose_capture_time_ns,\
 pose_publish_time_ns,pose_receive_time_ns,compute_ns,tau_l,tau_r,h,V";
 
@@ -88,12 +91,56 @@ pub fn read_rejections(run_dir: &std::path::Path) -> anyhow::Result<Vec<Rejectio
         .collect()
 }
 
-/// A CSV file in `run_dir` with its header line written.
-fn csv_file(run_dir: &Option<PathBuf>, file: &str, header: &str) -> std::io::Result<Option<BufWriter<File>>> {
-    let Some(dir) = run_dir else { return Ok(None) };
+/// A CSV file in `dir` with its header line written.
+fn csv_file(dir: &Path, file: &str, header: &str) -> std::io::Result<BufWriter<File>> {
     let mut w = BufWriter::new(File::create(dir.join(file))?);
     writeln!(w, "{header}")?;
-    Ok(Some(w))
+    Ok(w)
+}
+
+/// The daemon's files in a run directory, written from what its core says: `commands.csv`,
+/// [`MISSES_FILE`], [`REJECTIONS_FILE`] and the journal ([`crate::journal::FILE`]). The real
+/// process's telemetry thread and the simulation write them alike.
+pub struct RunFiles {
+    commands: BufWriter<File>,
+    misses: BufWriter<File>,
+    rejections: BufWriter<File>,
+    journal: BufWriter<File>,
+}
+
+impl RunFiles {
+    pub fn create(dir: &Path) -> std::io::Result<Self> {
+        Ok(Self {
+            commands: csv_file(dir, COMMANDS_FILE, CSV_HEADER)?,
+            misses: csv_file(dir, MISSES_FILE, MISSES_HEADER)?,
+            rejections: csv_file(dir, REJECTIONS_FILE, REJECTIONS_HEADER)?,
+            journal: BufWriter::new(File::create(dir.join(crate::journal::FILE))?),
+        })
+    }
+
+    /// Writes what `e` adds to the files, if anything.
+    pub fn record(&mut self, e: &Telemetry) -> std::io::Result<()> {
+        match *e {
+            Telemetry::Command(c) => write_row(&mut self.commands, &c),
+            Telemetry::Rejected { frame, reason, capture_ns, at_ns } => {
+                writeln!(self.rejections, "{frame},{},{capture_ns},{at_ns}", reason.name())
+            }
+            Telemetry::DeadlineMiss { since_ns, detected_ns, periods } => {
+                writeln!(self.misses, "{since_ns},{detected_ns},{periods}")
+            }
+            Telemetry::Input(input) => crate::journal::write(&mut self.journal, &input),
+            Telemetry::FeedbackRejected { .. } | Telemetry::Transition { .. } | Telemetry::Snapshot(_) => {
+                Ok(())
+            }
+        }
+    }
+
+    pub fn finish(self) -> std::io::Result<()> {
+        for mut w in [self.commands, self.misses, self.rejections, self.journal] {
+            w.flush()?;
+        }
+        Ok(())
+    }
 }
 
 fn mode_name(m: u8) -> &'static str {
@@ -114,30 +161,28 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
     // Ports cannot move between threads: this thread has its own node for the status.
     let ipc = Ipc::new(nodes::DAEMON_TELEMETRY)?;
     let status = ipc.sender::<DaemonStatus>()?;
-    let mut csv = csv_file(&run_dir, "commands.csv", CSV_HEADER)?;
-    let mut misses = csv_file(&run_dir, MISSES_FILE, MISSES_HEADER)?;
-    let mut rejections = csv_file(&run_dir, REJECTIONS_FILE, REJECTIONS_HEADER)?;
+    let mut files = run_dir.as_deref().map(RunFiles::create).transpose()?;
     let mut compute_ns: Vec<u64> = Vec::with_capacity(4096);
     let mut seq = 0;
     let mut unpaired_logged = 0;
     loop {
-        match rx.recv_timeout(status_period) {
-            Ok(Telemetry::Command(c)) => {
-                compute_ns.push(c.compute_ns);
-                if let Some(w) = csv.as_mut() {
-                    write_row(w, &c)?;
-                }
-            }
-            Ok(Telemetry::Rejected { frame, reason, capture_ns, at_ns }) => {
+        let e = match rx.recv_timeout(status_period) {
+            Ok(e) => e,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        if let Some(f) = files.as_mut() {
+            f.record(&e)?;
+        }
+        match e {
+            Telemetry::Command(c) => compute_ns.push(c.compute_ns),
+            Telemetry::Rejected { frame, reason, at_ns, .. } => {
                 tracing::warn!(frame, reason = reason.name(), at_ns, "pose rejected");
-                if let Some(w) = rejections.as_mut() {
-                    writeln!(w, "{frame},{},{capture_ns},{at_ns}", reason.name())?;
-                }
             }
-            Ok(Telemetry::FeedbackRejected { seq, why, at_ns }) => {
+            Telemetry::FeedbackRejected { seq, why, at_ns } => {
                 tracing::warn!(seq, why, at_ns, "wheel feedback rejected");
             }
-            Ok(Telemetry::Transition { from, to, reason, at_ns }) => {
+            Telemetry::Transition { from, to, reason, at_ns } => {
                 tracing::info!(
                     from = mode_name(from as u8),
                     to = mode_name(to as u8),
@@ -146,17 +191,14 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                     "mode"
                 );
             }
-            Ok(Telemetry::DeadlineMiss { since_ns, detected_ns, periods }) => {
+            Telemetry::DeadlineMiss { since_ns, detected_ns, periods } => {
                 tracing::warn!(
                     silent_ms = (detected_ns - since_ns) as f64 * 1e-6,
                     periods,
                     "pose deadline missed"
                 );
-                if let Some(w) = misses.as_mut() {
-                    writeln!(w, "{since_ns},{detected_ns},{periods}")?;
-                }
             }
-            Ok(Telemetry::Snapshot(s)) => {
+            Telemetry::Snapshot(s) => {
                 let unpaired = s.poses_from_unpaired + s.feedback_from_unpaired;
                 if unpaired > unpaired_logged {
                     tracing::warn!(
@@ -169,12 +211,11 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                 seq += 1;
                 status.send(&status_message(&s, seq, &mut compute_ns))?;
             }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => break,
+            Telemetry::Input(_) => {}
         }
     }
-    for mut w in [csv, misses, rejections].into_iter().flatten() {
-        w.flush()?;
+    if let Some(f) = files {
+        f.finish()?;
     }
     Ok(seq)
 }

@@ -23,6 +23,7 @@ use serde::Serialize;
 use vrpn::client::{ConnectError, Connection, Counters, Event, Lost, Report, Server};
 use vrpn::tracker::PosQuat;
 
+use crate::bridge::{end_stream, new_stream_id, send_pending};
 use crate::clock_map::ClockMap;
 use crate::frame::to_scenario;
 use crate::outlet::Outlet;
@@ -105,6 +106,7 @@ pub struct Live<'a> {
     /// The conventions for other bodies: the robot's axle and heading offsets are the robot's.
     others_frame: MocapFrame,
     outlet: Outlet,
+    poses: Sender<MocapPose>,
     bodies: Sender<TrackedBodyPose>,
     /// Tracker names as the connection is opened with them, and each (name, sensor)'s role.
     names: Vec<String>,
@@ -126,7 +128,12 @@ pub struct Live<'a> {
 }
 
 impl<'a> Live<'a> {
-    pub fn new(config: &'a scenario::Mocap, outlet: Outlet, bodies: Sender<TrackedBodyPose>) -> Self {
+    pub fn new(
+        config: &'a scenario::Mocap,
+        outlet: Outlet,
+        poses: Sender<MocapPose>,
+        bodies: Sender<TrackedBodyPose>,
+    ) -> Self {
         let v = &config.vrpn;
         let mut names: Vec<String> = Vec::new();
         let mut index = |name: &str| match names.iter().position(|n| n == name) {
@@ -144,6 +151,7 @@ impl<'a> Live<'a> {
             config,
             others_frame: MocapFrame { heading_offset_rad: 0.0, axle_offset_m: [0.0, 0.0], ..config.frame },
             outlet,
+            poses,
             bodies,
             names,
             tracks: vec![Track::default(); roles.len()],
@@ -187,7 +195,8 @@ impl<'a> Live<'a> {
                 tracing::warn!(server = %v.server, "the VRPN server speaks another minor version of 07");
             }
             self.summary.connections += 1;
-            let stream = self.outlet.new_stream();
+            let stream = new_stream_id();
+            self.outlet.new_stream(stream);
             if self.summary.stream_ids.len() < STREAMS_KEPT {
                 self.summary.stream_ids.push(stream);
             }
@@ -201,7 +210,7 @@ impl<'a> Live<'a> {
                 pause(Duration::from_secs_f64(backoff * 1e-3), shutdown);
             }
         }
-        self.outlet.end();
+        end_stream(&mut self.outlet, &self.poses);
         self.summary.frames_published = self.outlet.published;
         self.summary.receive_to_publish = self.receive_to_publish.summary();
         self.summary.delay_above_smallest = self.delay_above_smallest.summary();
@@ -338,7 +347,8 @@ impl<'a> Live<'a> {
                 }
                 let wall = received as i128 + self.wall_minus_mono;
                 self.stamp_to_receive.record_ns((wall - stamp as i128).max(0) as u64);
-                let published = self.outlet.publish(frame, capture, pose, q)?;
+                self.outlet.publish(frame, capture, pose, q, monotonic_ns());
+                let published = send_pending(&mut self.outlet, &self.poses)?;
                 self.receive_to_publish.record_ns(published.saturating_sub(received));
                 self.robot_published = true;
             }

@@ -8,11 +8,12 @@ use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::PlantState;
 use ipc_types::nodes;
 use ipc_types::services::Ipc;
-use mocap_bridge::bridge::{self, BridgeSummary, Pacing};
+use mocap_bridge::bridge::{self, new_stream_id};
+use mocap_bridge::core::BridgeCore;
 use mocap_bridge::live::Live;
 use mocap_bridge::outlet::Outlet;
+use mocap_bridge::pacing::Pacing;
 use mocap_bridge::replay;
-use mocap_bridge::source::SimSource;
 use scenario::{MocapSource, Scenario};
 
 #[derive(Parser)]
@@ -45,8 +46,8 @@ fn main() -> anyhow::Result<()> {
     let ipc = Ipc::new(nodes::MOCAP_BRIDGE)?;
     let poses = ipc.sender()?;
     // Opening a subscription takes milliseconds: done before the stream's start is set.
-    let mut sim = match m.source {
-        MocapSource::Sim => Some(SimSource::new(ipc.receiver_from::<PlantState>(nodes::PLANT_SIM)?, m)),
+    let truth = match m.source {
+        MocapSource::Sim => Some(ipc.receiver_from::<PlantState>(nodes::PLANT_SIM)?),
         _ => None,
     };
     tracing::info!(rate_hz = scenario.timing.control_rate_hz, source = ?m.source, "mocap bridge publishing");
@@ -66,37 +67,32 @@ fn main() -> anyhow::Result<()> {
     );
     // The stream starts after the real-time setup (mlockall can take milliseconds) and right
     // before the loop: its first frame must not be due before the loop runs.
-    let pacing = Pacing::of(&scenario);
-    let start = monotonic_ns() + pacing.frame_ns();
-    let mut outlet = Outlet::new(poses, m.body_id, &scenario.faults, start);
+    let start = monotonic_ns() + Pacing::of(&scenario).frame_ns();
     let shutdown = &process.shutdown;
-    let report = match m.source {
+    let (report, fault_log) = match m.source {
         MocapSource::Sim => {
-            let source = sim.as_mut().expect("opened above for the simulated source");
-            let pacing = bridge::run(source, &mut outlet, &pacing, start, shutdown)?;
-            outlet.end();
-            serde_json::to_value(BridgeSummary {
-                stream_id: outlet.stream_id(),
-                frames_published: outlet.published,
-                frames_without_pose: outlet.without_pose,
-                pacing,
-                fault_windows_ns: outlet.fault_windows_ns(),
-            })?
+            let truth = truth.as_ref().expect("opened above for the simulated source");
+            let mut core = BridgeCore::new(&scenario, start, new_stream_id());
+            bridge::run(&mut core, &poses, truth, shutdown)?;
+            (serde_json::to_value(core.summary())?, core.outlet().fault_log().to_vec())
         }
         MocapSource::Vrpn => {
-            let (summary, done) = Live::new(m, outlet, ipc.sender()?).run(shutdown)?;
-            outlet = done;
-            serde_json::to_value(summary)?
+            let outlet = Outlet::new(m.body_id, &scenario.faults, start, new_stream_id());
+            let (summary, outlet) = Live::new(m, outlet, poses, ipc.sender()?).run(shutdown)?;
+            (serde_json::to_value(summary)?, outlet.fault_log().to_vec())
         }
-        MocapSource::Replay => serde_json::to_value(replay::run(&records, m, &mut outlet, shutdown)?)?,
+        MocapSource::Replay => {
+            let mut outlet = Outlet::new(m.body_id, &scenario.faults, start, new_stream_id());
+            let summary = replay::run(&records, m, &mut outlet, &poses, shutdown)?;
+            (serde_json::to_value(summary)?, outlet.fault_log().to_vec())
+        }
     };
     tracing::info!(%report, "mocap bridge stopped");
     if let Some(dir) = &cli.run_dir {
         std::fs::write(dir.join("mocap.json"), serde_json::to_string_pretty(&report)?)?;
-        let touched = outlet.fault_log();
-        if !touched.is_empty() {
+        if !fault_log.is_empty() {
             let mut csv = String::from("frame,kind,capture_ns,scheduled_ns,published\n");
-            for r in touched {
+            for r in &fault_log {
                 csv.push_str(&format!(
                     "{},{},{},{},{}\n",
                     r.frame,

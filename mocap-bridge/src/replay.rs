@@ -9,9 +9,11 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use ipc_types::clock::{monotonic_ns, sleep_until_ns};
-use ipc_types::messages::quality;
+use ipc_types::messages::{MocapPose, quality};
+use ipc_types::services::Sender;
 use serde::{Deserialize, Serialize};
 
+use crate::bridge::{end_stream, new_stream_id, send_pending};
 use crate::frame::to_scenario;
 use crate::outlet::Outlet;
 use crate::source::RawPose;
@@ -102,6 +104,7 @@ pub fn run(
     records: &[Record],
     config: &scenario::Mocap,
     outlet: &mut Outlet,
+    poses: &Sender<MocapPose>,
     shutdown: &AtomicBool,
 ) -> anyhow::Result<ReplaySummary> {
     let r = &config.replay;
@@ -110,7 +113,9 @@ pub fn run(
     let mut lateness = Latency::default();
     'plays: while !shutdown.load(Ordering::Relaxed) {
         if summary.plays > 0 {
-            outlet.restart();
+            // Ended cleanly, and a new stream: a replay starting over.
+            end_stream(outlet, poses);
+            outlet.new_stream(new_stream_id());
         }
         summary.plays += 1;
         if summary.stream_ids.len() < STREAMS_KEPT {
@@ -135,13 +140,14 @@ pub fn run(
                         (RawPose { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 }, 0)
                     }
                 };
-            outlet.publish(rec.frame, due, pose, q)?;
+            outlet.publish(rec.frame, due, pose, q, monotonic_ns());
+            send_pending(outlet, poses)?;
         }
         if !r.repeat {
             break;
         }
     }
-    outlet.end();
+    end_stream(outlet, poses);
     summary.frames_published = outlet.published;
     summary.lateness = lateness.summary();
     Ok(summary)

@@ -1,9 +1,7 @@
-//! Where poses come from. A source is asked for the pose at a capture instant; the simulated
-//! source reads the plant's ground truth, a VRPN or replay source would read a mocap system or
-//! a recording behind the same interface.
+//! The simulated source: asked for the pose at a capture instant, it answers from the plant's
+//! ground truth (handed to it by its shell as it arrives) through a motion-capture noise model.
 
 use ipc_types::messages::PlantState;
-use ipc_types::services::{IpcError, Receiver};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
@@ -17,17 +15,9 @@ pub struct RawPose {
     pub yaw: f64,
 }
 
-/// A source of poses.
-pub trait PoseSource {
-    /// The pose captured at `capture_ns` (CLOCK_MONOTONIC), or `None` if this frame has none
-    /// (lost, not tracked, no data yet).
-    fn capture(&mut self, capture_ns: u64) -> Result<Option<RawPose>, IpcError>;
-}
-
 /// The plant's ground truth seen through a motion-capture noise model: Gaussian position and
 /// yaw noise, and independently lost frames, all from a seeded generator.
 pub struct SimSource {
-    truth: Receiver<PlantState>,
     latest: Option<PlantState>,
     rng: StdRng,
     position_noise: Normal<f64>,
@@ -37,9 +27,8 @@ pub struct SimSource {
 }
 
 impl SimSource {
-    pub fn new(truth: Receiver<PlantState>, m: &scenario::Mocap) -> Self {
+    pub fn new(m: &scenario::Mocap) -> Self {
         Self {
-            truth,
             latest: None,
             rng: StdRng::seed_from_u64(m.seed),
             position_noise: Normal::new(0.0, m.position_noise_m).expect("validated: finite, >= 0"),
@@ -48,16 +37,18 @@ impl SimSource {
             max_truth_age_s: m.max_truth_age_ms * 1e-3,
         }
     }
-}
 
-impl PoseSource for SimSource {
-    fn capture(&mut self, capture_ns: u64) -> Result<Option<RawPose>, IpcError> {
-        while let Some(s) = self.truth.receive()? {
-            self.latest = Some(s);
-        }
-        let Some(s) = self.latest else { return Ok(None) };
+    /// The plant's newest true state.
+    pub fn truth(&mut self, s: PlantState) {
+        self.latest = Some(s);
+    }
+
+    /// The pose captured at `capture_ns`, or `None` if this frame has none (lost, no truth yet,
+    /// or a truth too old to carry forward).
+    pub fn capture(&mut self, capture_ns: u64) -> Option<RawPose> {
+        let s = self.latest?;
         if rand::Rng::random_bool(&mut self.rng, self.drop_probability) {
-            return Ok(None);
+            return None;
         }
         // The truth is sampled at the plant's rate; carry it to the capture instant along the
         // unicycle (midpoint heading: second order in the sub-millisecond gap).
@@ -66,13 +57,13 @@ impl PoseSource for SimSource {
             // The plant stood still (a machine stall held it up, or it died): a real camera would
             // see where the robot is, this one only knows where it was, and carrying that forward
             // at constant speed across a long stall in which the robot braked fakes a jump.
-            return Ok(None);
+            return None;
         }
         let heading = s.theta + 0.5 * s.omega * dt;
         let x = s.x + s.v * heading.cos() * dt + self.position_noise.sample(&mut self.rng);
         let y = s.y + s.v * heading.sin() * dt + self.position_noise.sample(&mut self.rng);
         let theta = s.theta + s.omega * dt + self.yaw_noise.sample(&mut self.rng);
         // Reported like a mocap system: the heading on the circle, not unwrapped.
-        Ok(Some(RawPose { x, y, z: 0.0, yaw: theta.sin().atan2(theta.cos()) }))
+        Some(RawPose { x, y, z: 0.0, yaw: theta.sin().atan2(theta.cos()) })
     }
 }

@@ -72,8 +72,8 @@ fn a_recording_plays_back_as_the_poses_it_was_made_from_at_its_timing() {
         let (stop, namespace) = (stop.clone(), namespace.clone());
         std::thread::spawn(move || {
             let ipc = Ipc::in_namespace(BRIDGE, &namespace).unwrap();
-            let mut outlet = Outlet::new(ipc.sender().unwrap(), 1, &[], 0);
-            replay::run(&loaded, &config, &mut outlet, &stop).unwrap()
+            let mut outlet = Outlet::new(1, &[], 0, 1);
+            replay::run(&loaded, &config, &mut outlet, &ipc.sender().unwrap(), &stop).unwrap()
         })
     };
     let mut got = Vec::new();

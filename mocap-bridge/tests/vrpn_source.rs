@@ -21,8 +21,8 @@ fn spawn_bridge(config: &Mocap, namespace: &str, stop: &Arc<AtomicBool>) -> Join
     let (stop, config, namespace) = (stop.clone(), config.clone(), namespace.to_owned());
     std::thread::spawn(move || {
         let ipc = Ipc::in_namespace(BRIDGE, &namespace).unwrap();
-        let outlet = Outlet::new(ipc.sender().unwrap(), 1, &[], 0);
-        Live::new(&config, outlet, ipc.sender().unwrap()).run(&stop).unwrap().0
+        let outlet = Outlet::new(1, &[], 0, 1);
+        Live::new(&config, outlet, ipc.sender().unwrap(), ipc.sender().unwrap()).run(&stop).unwrap().0
     })
 }
 

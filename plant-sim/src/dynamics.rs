@@ -74,8 +74,8 @@ pub struct FinalPose {
 }
 
 impl FinalPose {
-    pub fn of(scenario: &scenario::Scenario, s: &State) -> Self {
-        let g = &scenario.goal;
+    pub fn of(goal: &scenario::Pose, s: &State) -> Self {
+        let g = goal;
         Self {
             final_x: s.x,
             final_y: s.y,
@@ -88,12 +88,8 @@ impl FinalPose {
 }
 
 /// The least distance of the robot's centre to any obstacle boundary [m]; negative inside one.
-pub fn clearance(scenario: &scenario::Scenario, s: &State) -> f64 {
-    scenario
-        .obstacles
-        .iter()
-        .map(|o| (s.x - o.x_m).hypot(s.y - o.y_m) - o.radius_m)
-        .fold(f64::INFINITY, f64::min)
+pub fn clearance(obstacles: &[scenario::Obstacle], s: &State) -> f64 {
+    obstacles.iter().map(|o| (s.x - o.x_m).hypot(s.y - o.y_m) - o.radius_m).fold(f64::INFINITY, f64::min)
 }
 
 /// The robot's true state as it travels to the simulated motion capture.

@@ -600,6 +600,30 @@ pub enum FaultSite {
 }
 
 impl FaultKind {
+    /// Every kind, in the order of their declaration.
+    pub const ALL: [FaultKind; 20] = [
+        Self::Dropout,
+        Self::Freeze,
+        Self::Future,
+        Self::Backwards,
+        Self::RepeatFrame,
+        Self::Reorder,
+        Self::ResetFrames,
+        Self::Nan,
+        Self::Inf,
+        Self::Jump,
+        Self::YawJump,
+        Self::Burst,
+        Self::Delay,
+        Self::NotTracked,
+        Self::FeedbackStop,
+        Self::FeedbackStale,
+        Self::OdriveUnplug,
+        Self::OdriveGarbage,
+        Self::OdriveSlow,
+        Self::OdriveError,
+    ];
+
     pub fn site(self) -> FaultSite {
         match self {
             Self::FeedbackStop | Self::FeedbackStale => FaultSite::Plant,
@@ -671,6 +695,12 @@ impl Fault {
             let start = ((self.at_s + i as f64 * self.repeat_every_s) * 1e9) as u64;
             (start, start + (self.duration_ms * 1e6) as u64)
         })
+    }
+
+    /// The rules of [`Fault`]'s keys, for a fault that comes from elsewhere than a scenario
+    /// file (a simulation's schedule): the key named is `fault.<key>`.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        self.validate("fault")
     }
 
     pub(crate) fn validate(&self, s: &str) -> Check {

@@ -14,9 +14,8 @@ use std::time::Duration;
 use controller::ControllerKind;
 use ipc_types::messages::PlantState;
 use ipc_types::services::{Ipc, NAMESPACE_ENV};
-use mocap_bridge::bridge::{self, Pacing};
-use mocap_bridge::outlet::Outlet;
-use mocap_bridge::source::SimSource;
+use mocap_bridge::bridge;
+use mocap_bridge::core::BridgeCore;
 use scenario::Scenario;
 use tests::counting_alloc::{Counting, allocations};
 
@@ -81,11 +80,12 @@ fn daemon_loop_allocates_only_inside_the_iceoryx2_publisher() {
         let (s, stop) = (scenario.clone(), stop.clone());
         std::thread::spawn(move || {
             let ipc = Ipc::new(ipc_types::nodes::MOCAP_BRIDGE).unwrap();
-            let start = ipc_types::clock::monotonic_ns();
-            let mut outlet = Outlet::new(ipc.sender().unwrap(), 1, &[], start);
-            let mut source = SimSource::new(ipc.receiver::<PlantState>().unwrap(), &s.mocap);
-            let pacing = Pacing { rate_hz: s.timing.control_rate_hz, latency_ns: 0, spin_ns: 0 };
-            bridge::run(&mut source, &mut outlet, &pacing, start, &stop).unwrap()
+            // No spinning before each frame: this test counts allocations, not jitter.
+            let mut s = s;
+            s.mocap.spin_before_due_us = 0.0;
+            let mut core = BridgeCore::new(&s, ipc_types::clock::monotonic_ns(), 1);
+            let truth = ipc.receiver::<PlantState>().unwrap();
+            bridge::run(&mut core, &ipc.sender().unwrap(), &truth, &stop).unwrap()
         })
     };
 

@@ -7,13 +7,14 @@
 use std::path::PathBuf;
 
 use clap::Parser;
-use ipc_types::clock::{monotonic_ns, realtime_ns};
+use std::sync::atomic::Ordering;
+
+use ipc_types::clock::{monotonic_ns, realtime_ns, sleep_then_spin_until_ns};
 use ipc_types::messages::PlantState;
 use ipc_types::nodes;
 use ipc_types::services::Ipc;
-use mocap_bridge::bridge::{self, Pacing};
 use mocap_bridge::frame::to_mocap;
-use mocap_bridge::outlet::FrameSink;
+use mocap_bridge::pacing::{Pacer, Pacing, PacingSummary};
 use mocap_bridge::source::{RawPose, SimSource};
 use scenario::{MocapFrame, Scenario};
 use serde::Serialize;
@@ -39,14 +40,15 @@ struct VrpnSink {
     clients: (usize, usize),
 }
 
-impl FrameSink for VrpnSink {
-    fn frame(&mut self, _frame: u64, capture_ns: u64, pose: Option<RawPose>) -> anyhow::Result<()> {
+impl VrpnSink {
+    /// The frame captured at `capture_ns`, if the source had a pose for it.
+    fn frame(&mut self, capture_ns: u64, pose: Option<RawPose>) {
         self.server.service();
         if self.server.peers() != self.clients {
             self.clients = self.server.peers();
             tracing::info!(clients = self.clients.0, udp = self.clients.1, "VRPN clients changed");
         }
-        let Some(p) = pose else { return Ok(()) };
+        let Some(p) = pose else { return };
         let (pos, quat) = to_mocap(&self.frame, p);
         let report = BodyReport { body: 0, pose: PosQuat { sensor: self.sensor, pos, quat }, velocity: None };
         // Stamped with the capture instant on the wall clock, as a mocap system stamps its frames.
@@ -54,7 +56,6 @@ impl FrameSink for VrpnSink {
         if self.server.send(stamp_ns / 1000, &[report]) > 0 {
             self.sent += 1;
         }
-        Ok(())
     }
 }
 
@@ -63,7 +64,7 @@ struct Summary {
     /// Reports that reached a client.
     reports_sent: u64,
     clients_accepted: u64,
-    pacing: bridge::PacingSummary,
+    pacing: PacingSummary,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -74,7 +75,8 @@ fn main() -> anyhow::Result<()> {
     let endpoint = vrpn::client::Server::parse(&m.vrpn.server).map_err(anyhow::Error::msg)?;
     let server = TestServer::bind("127.0.0.1", endpoint.port, &[m.vrpn.tracker.as_str()])?;
     let ipc = Ipc::new(nodes::VRPN_SIM_SERVER)?;
-    let mut source = SimSource::new(ipc.receiver_from::<PlantState>(nodes::PLANT_SIM)?, m);
+    let truth = ipc.receiver_from::<PlantState>(nodes::PLANT_SIM)?;
+    let mut source = SimSource::new(m);
     println!("listening on {}", server.port());
     let wall_minus_mono = realtime_ns() as i128 - monotonic_ns() as i128;
     let mut sink =
@@ -91,8 +93,19 @@ fn main() -> anyhow::Result<()> {
     );
     let pacing = Pacing::of(&scenario);
     let start = monotonic_ns() + pacing.frame_ns();
-    let pacing = bridge::run(&mut source, &mut sink, &pacing, start, &process.shutdown)?;
-    let summary = Summary { reports_sent: sink.sent, clients_accepted: sink.server.accepted, pacing };
+    let spin_ns = pacing.spin_ns;
+    let mut pacer = Pacer::new(pacing, start);
+    while !process.shutdown.load(Ordering::Relaxed) {
+        sleep_then_spin_until_ns(pacer.next_due_ns(), spin_ns);
+        while let Some(s) = truth.receive()? {
+            source.truth(s);
+        }
+        if let Some((_, capture)) = pacer.take(monotonic_ns()) {
+            sink.frame(capture, source.capture(capture));
+        }
+    }
+    let summary =
+        Summary { reports_sent: sink.sent, clients_accepted: sink.server.accepted, pacing: pacer.summary() };
     if let Some(dir) = &cli.run_dir {
         std::fs::write(dir.join("vrpn-sim-server.json"), serde_json::to_string_pretty(&summary)?)?;
     }

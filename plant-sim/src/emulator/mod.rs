@@ -220,10 +220,11 @@ pub fn run(
         k += 1;
         summary.ticks += 1;
         device.check_watchdogs(state_ns);
-        summary.min_obstacle_clearance_m = summary.min_obstacle_clearance_m.min(clearance(scenario, &state));
+        summary.min_obstacle_clearance_m =
+            summary.min_obstacle_clearance_m.min(clearance(&scenario.obstacles, &state));
         truth.send(&crate::dynamics::truth(summary.ticks, state_ns, &state))?;
     }
-    summary.end = FinalPose::of(scenario, &state);
+    summary.end = FinalPose::of(&scenario.goal, &state);
     summary.odrive = device;
     if let Some(t0) = faults_from {
         summary.fault_windows_ns = faults.iter().map(|&(a, b, k)| (t0 + a, t0 + b, k.name())).collect();

@@ -130,7 +130,7 @@ impl Recorded {
                 psi,
                 h0: nan,
                 h: number(c, "h"),
-                clearance: clearance(scenario, &state),
+                clearance: clearance(&scenario.obstacles, &state),
                 v_lyap: number(c, "v_lyap"),
                 a1: nan,
                 a2: nan,

@@ -1,0 +1,99 @@
+//! Every bound a fault is held to, derived in one place from the scenario (through the very
+//! parameters the processes take from it: the daemon's [`Params`], the gate's [`GateParams`],
+//! the bridge's [`Pacing`]) and from the simulation's model of links and compute time. The
+//! tests call these and never restate a number; in virtual time each bound is exact.
+
+use actuator::gate::GateParams;
+use controller::safe::backup::full_torque_stop_time;
+use daemon::safety::{Params, command_validity_ns};
+use mocap_bridge::pacing::Pacing;
+use scenario::Scenario;
+
+use crate::config::SimConfig;
+use crate::schedule::LinkName;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    pub daemon: Params,
+    pub gate: GateParams,
+    /// The control (and pose) period [ns].
+    pub frame_ns: u64,
+    /// The simulated source's latency, capture to publish [ns].
+    pub latency_ns: u64,
+    pub tick_ns: u64,
+    /// A TRACK's validity after its pose's capture [ns].
+    pub command_validity_ns: u64,
+    /// The longest each link takes [ns].
+    pub pose_link_ns: u64,
+    pub command_link_ns: u64,
+    pub feedback_link_ns: u64,
+    /// The longest control step [ns], without a `compute` fault.
+    pub step_ns: u64,
+    robot: scenario::Robot,
+}
+
+impl Bounds {
+    pub fn of(s: &Scenario, cfg: &SimConfig) -> Self {
+        let pacing = Pacing::of(s);
+        Self {
+            daemon: Params::new(&s.daemon),
+            gate: GateParams::of(s),
+            frame_ns: pacing.frame_ns(),
+            latency_ns: pacing.latency_ns,
+            tick_ns: plant_sim::core::tick_ns(s),
+            command_validity_ns: command_validity_ns(s, s.daemon.controller),
+            pose_link_ns: cfg.delay(LinkName::Pose).max_ns(),
+            command_link_ns: cfg.delay(LinkName::Command).max_ns(),
+            feedback_link_ns: cfg.delay(LinkName::Feedback).max_ns(),
+            step_ns: cfg.compute_ns + cfg.compute_jitter_ns,
+            robot: s.robot,
+        }
+    }
+
+    /// Poses stop, or every pose is refused: STOP at the latest this long after the capture of
+    /// the last pose the daemon accepted (its pose deadline; a run of refused poses can only
+    /// bring it earlier).
+    pub fn pose_stop_ns(&self) -> u64 {
+        self.daemon.pose_deadline_ns
+    }
+
+    /// The wheel feedback stops or goes stale: STOP at the latest this long after the stamp of
+    /// the newest fresh feedback (its maximum age, and the nanosecond after which it is too old).
+    pub fn feedback_stop_ns(&self) -> u64 {
+        self.daemon.feedback_max_age_ns + 1
+    }
+
+    /// A pose that starts the daemon's STOP on arrival (a reset numbering, the end of the
+    /// stream): at the latest this long after its capture, the source's latency and the link.
+    pub fn arrival_stop_ns(&self) -> u64 {
+        self.latency_ns + self.pose_link_ns
+    }
+
+    /// No valid command reaches the plant: its watchdog trips at the latest this long after the
+    /// last one's arrival (its timeout, at the first tick after).
+    pub fn watchdog_trip_ns(&self) -> u64 {
+        self.gate.watchdog_ns + self.tick_ns
+    }
+
+    /// The valid poses (each answered with a recovering STOP but the last) before the daemon acts
+    /// again after any fault.
+    pub fn recovery_poses(&self) -> u64 {
+        self.daemon.resume_after_valid_poses as u64
+    }
+
+    /// The braking law stops the robot from `(v, omega)` within this [ns]: the time at the
+    /// larger wheel's torque limit, plus a tick for the last step (re-planned every tick, it
+    /// decelerates linearly: [`controller::safe::backup`]).
+    pub fn braking_ns(&self, v: f64, omega: f64) -> u64 {
+        (full_torque_stop_time(&self.robot, v, omega, self.gate.brake_limit_nm) * 1e9).ceil() as u64
+            + self.tick_ns
+    }
+
+    /// The delay of a `delay` fault whose pose reaches the daemon `margin_ns` before (negative:
+    /// after) its pose deadline: the frame before it set the deadline, a frame before its
+    /// capture.
+    pub fn delay_to_deadline_ms(&self, margin_ns: i64) -> f64 {
+        let arrival = self.daemon.pose_deadline_ns as i64 - self.frame_ns as i64 - margin_ns;
+        (arrival - self.latency_ns as i64 - self.pose_link_ns as i64) as f64 * 1e-6
+    }
+}

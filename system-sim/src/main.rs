@@ -1,0 +1,92 @@
+//! `system-sim`: the whole system in virtual time.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+use scenario::Scenario;
+use system_sim::{bounds::Bounds, check, config::SimConfig, kernel, schedule, vopr};
+
+#[derive(Parser)]
+#[command(version, about = "The whole system (bridge, daemon, plant) in virtual time, faster than real time")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// One run of the scenario under a fault schedule.
+    Run {
+        #[arg(long, default_value = "scenarios/paper-experiment.toml")]
+        scenario: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Simulated time [s].
+        #[arg(long, default_value_t = 30.0)]
+        duration: f64,
+        /// The schedule (`system_sim::schedule`): e.g. `pause:daemon@1.5+300,dropout@2+50`.
+        #[arg(long, default_value = "")]
+        faults: String,
+    },
+    /// Random fault schedules.
+    Vopr {
+        #[arg(long, default_value = "scenarios/paper-experiment.toml")]
+        scenario: PathBuf,
+        /// The first seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 1)]
+        count: u64,
+        /// Only these faults of the seed's schedule (a shrunk failure).
+        #[arg(long, value_delimiter = ',')]
+        keep: Option<Vec<usize>>,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Run { scenario, seed, duration, faults } => {
+            let s = Scenario::load(&scenario)?;
+            let faults = schedule::parse(&faults)?;
+            let cfg = SimConfig { seed, duration_ns: (duration * 1e9) as u64, ..SimConfig::default() };
+            let started = std::time::Instant::now();
+            let trace = kernel::run(&s, &cfg, &faults);
+            let took = started.elapsed();
+            let b = Bounds::of(&s, &cfg);
+            let violations = check::all(&s, &b, &trace);
+            println!(
+                "{duration} s simulated in {:.1} ms: {} commands, {} poses; digest {:016x}",
+                took.as_secs_f64() * 1e3,
+                trace.commands.len(),
+                trace.poses.len(),
+                trace.digest.value()
+            );
+            for v in &violations {
+                println!("VIOLATION {v}");
+            }
+            anyhow::ensure!(violations.is_empty(), "{} invariants broken", violations.len());
+        }
+        Command::Vopr { scenario, seed, count, keep } => {
+            let s = Scenario::load(&scenario)?;
+            if let Some(keep) = keep {
+                let sched = vopr::Schedule::draw(&s, seed, Some(&keep));
+                println!("faults: {}", schedule::to_text(&sched.faults));
+                for v in vopr::judge(&sched) {
+                    println!("VIOLATION {v}");
+                }
+                return Ok(());
+            }
+            let started = std::time::Instant::now();
+            let failures = vopr::run_many(&s, seed, count);
+            println!("{count} schedules in {:.1} s", started.elapsed().as_secs_f64());
+            for f in &failures {
+                println!("seed {}: {} | {}", f.seed, f.faults, f.command);
+                for v in &f.violations {
+                    println!("  {v}");
+                }
+            }
+            anyhow::ensure!(failures.is_empty(), "{} schedules failed", failures.len());
+        }
+    }
+    Ok(())
+}
