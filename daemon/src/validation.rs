@@ -17,6 +17,9 @@ pub struct Limits {
     /// The stream's nominal frame period: a frame number may run ahead of the capture time by
     /// no more than it allows.
     pub frame_ns: u64,
+    /// This many frames in a row that run ahead of the last accepted one, but keep step with each
+    /// other, show the last accepted number was the wrong one: the stream is taken afresh.
+    pub reanchor_after: u32,
 }
 
 impl Limits {
@@ -29,6 +32,7 @@ impl Limits {
             max_yaw_rate_radps: d.max_yaw_rate_radps,
             jump_margin_m: d.jump_margin_m,
             jump_margin_rad: d.jump_margin_rad,
+            reanchor_after: d.max_consecutive_rejections,
         }
     }
 }
@@ -55,17 +59,19 @@ pub struct PoseValidator {
     /// A stream whose frame numbers went back while its time went on: it restarted without
     /// saying so (a restart brings a new stream id), so none of its frames is trusted again.
     untrusted_stream: Option<u64>,
+    /// The last frame refused for running ahead, and how many such frames in a row kept step.
+    ahead: Option<(Accepted, u32)>,
 }
 
 impl PoseValidator {
     pub fn new(limits: Limits) -> Self {
-        Self { limits, last: None, untrusted_stream: None }
+        Self { limits, last: None, untrusted_stream: None, ahead: None }
     }
 
     /// Accepts or refuses `pose`, received at `now_ns`. Accepted poses become the reference for
     /// the next. A new `stream_id` (the source restarted) starts order and jump checks afresh.
     pub fn check(&mut self, pose: &MocapPose, now_ns: u64) -> Result<(), RejectReason> {
-        let l = &self.limits;
+        let l = self.limits;
         if pose.layout_version != MocapPose::LAYOUT_VERSION {
             return Err(RejectReason::Layout);
         }
@@ -89,9 +95,12 @@ impl PoseValidator {
                 return Err(RejectReason::Repeated);
             }
             if pose.frame < last.frame {
-                // A late frame is older than the last; a reset numbering comes with new time.
+                // A late frame is older than the last; a reset numbering comes with new time,
+                // and the frame that shows it is already the untrusted stream's (so the daemon
+                // stops on it, not a frame later).
                 if pose.capture_time_ns > last.capture_ns {
                     self.untrusted_stream = Some(pose.stream_id);
+                    return Err(RejectReason::UntrustedStream);
                 }
                 return Err(RejectReason::OutOfOrder);
             }
@@ -100,9 +109,11 @@ impl PoseValidator {
             }
             // One frame per period, plus a fifth of slack for the source's clock and one frame
             // of rounding: a number far ahead is corrupt, and accepting it would make every
-            // real frame after it look out of order.
-            let periods = (pose.capture_time_ns - last.capture_ns) as f64 / l.frame_ns as f64;
-            if (pose.frame - last.frame) as f64 > periods * 1.2 + 1.0 {
+            // real frame after it look out of order. Unless the frames that run ahead keep step
+            // with each other: then the last accepted number was the corrupt one (a repeated
+            // number taken by a daemon that had just started), and refusing the true ones
+            // would stop the robot for five times the error.
+            if !keeps_step(&l, &last, pose) && !self.ahead_keeps_step(pose) {
                 return Err(RejectReason::FrameJump);
             }
             let dt = (pose.capture_time_ns - last.capture_ns) as f64 * 1e-9;
@@ -114,6 +125,7 @@ impl PoseValidator {
                 return Err(RejectReason::Jump);
             }
         }
+        self.ahead = None;
         self.last = Some(Accepted {
             stream_id: pose.stream_id,
             frame: pose.frame,
@@ -123,6 +135,40 @@ impl PoseValidator {
             yaw: pose.yaw,
         });
         Ok(())
+    }
+}
+
+/// Whether `pose`'s frame number has advanced from `from`'s no faster than its capture time.
+fn keeps_step(l: &Limits, from: &Accepted, pose: &MocapPose) -> bool {
+    let periods = pose.capture_time_ns.saturating_sub(from.capture_ns) as f64 / l.frame_ns as f64;
+    pose.frame.saturating_sub(from.frame) as f64 <= periods * 1.2 + 1.0
+}
+
+impl PoseValidator {
+    /// `pose` runs ahead of the last accepted frame: whether it is the `reanchor_after`-th in a
+    /// row that keeps step with the one refused before it (it is then taken).
+    fn ahead_keeps_step(&mut self, pose: &MocapPose) -> bool {
+        let this = Accepted {
+            stream_id: pose.stream_id,
+            frame: pose.frame,
+            capture_ns: pose.capture_time_ns,
+            x: pose.x,
+            y: pose.y,
+            yaw: pose.yaw,
+        };
+        let run = match self.ahead {
+            Some((prev, n))
+                if prev.stream_id == pose.stream_id
+                    && pose.frame > prev.frame
+                    && pose.capture_time_ns > prev.capture_ns
+                    && keeps_step(&self.limits, &prev, pose) =>
+            {
+                n + 1
+            }
+            _ => 1,
+        };
+        self.ahead = Some((this, run));
+        run >= self.limits.reanchor_after
     }
 }
 
@@ -215,7 +261,9 @@ mod tests {
 
     #[test]
     fn out_of_order_frame() {
-        assert_eq!(primed().check(&pose(9, NOW, 0.0), NOW), Err(RejectReason::OutOfOrder));
+        // A late frame: captured before the last accepted one (a lower number captured later is
+        // a reset numbering: `numbering_reset_within_a_stream_is_never_trusted_again`).
+        assert_eq!(primed().check(&pose(9, NOW - 2 * FRAME_NS, 0.0), NOW), Err(RejectReason::OutOfOrder));
     }
 
     #[test]
@@ -253,7 +301,7 @@ mod tests {
     fn numbering_reset_within_a_stream_is_never_trusted_again() {
         let mut v = primed();
         // Frame 0 captured after frame 10: the numbering restarted without a new stream id.
-        assert_eq!(v.check(&pose(0, NOW, 0.0), NOW), Err(RejectReason::OutOfOrder));
+        assert_eq!(v.check(&pose(0, NOW, 0.0), NOW), Err(RejectReason::UntrustedStream));
         // Even once its numbers pass the old ones.
         assert_eq!(
             v.check(&pose(11, NOW + FRAME_NS, 0.0), NOW + FRAME_NS),
@@ -288,6 +336,36 @@ mod tests {
         // Frames the source skipped (its numbers follow its time) are fine.
         let later = NOW + 10 * FRAME_NS;
         assert_eq!(v.check(&pose(21, later, 0.0), later), Ok(()));
+    }
+
+    /// Found by the random schedules (seed 114545: the plant killed, the daemon restarted while
+    /// the source repeated a frame number from before the plant died): the restarted daemon took
+    /// the repeated number, 160 behind the true ones, and refused every true frame as a frame jump
+    /// for the rest of the run.
+    #[test]
+    fn frames_that_run_ahead_in_step_show_the_last_accepted_number_was_wrong() {
+        let mut v = validator();
+        // The first pose a new daemon takes carries a number 160 frames behind the stream's.
+        assert_eq!(v.check(&pose(100, NOW, 0.0), NOW), Ok(()));
+        let after = scenario::Daemon::default().max_consecutive_rejections as u64;
+        for k in 1..after {
+            let t = NOW + k * FRAME_NS;
+            assert_eq!(v.check(&pose(260 + k, t, 0.0), t), Err(RejectReason::FrameJump), "frame {k}");
+        }
+        let t = NOW + after * FRAME_NS;
+        assert_eq!(v.check(&pose(260 + after, t, 0.0), t), Ok(()), "the stream taken afresh");
+        let t = t + FRAME_NS;
+        assert_eq!(v.check(&pose(261 + after, t, 0.0), t), Ok(()));
+    }
+
+    #[test]
+    fn a_run_of_frames_ahead_that_do_not_keep_step_is_refused() {
+        let mut v = primed();
+        for k in 1..20u64 {
+            let t = NOW + k * FRAME_NS;
+            // Each far ahead of the one before too: corrupt numbers, not a stream.
+            assert_eq!(v.check(&pose(1000 * k * k, t, 0.0), t), Err(RejectReason::FrameJump));
+        }
     }
 
     #[test]

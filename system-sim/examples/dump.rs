@@ -7,6 +7,14 @@ fn main() {
     let span: f64 = args.get(4).map_or(0.05, |s| s.parse().unwrap());
     let base = scenario::Scenario::load("scenarios/paper-experiment.toml").unwrap();
     let mut s = system_sim::vopr::Schedule::draw(&base, seed, Some(&keep));
+    if let Ok(f) = std::env::var("FAULTS") {
+        s = system_sim::vopr::Schedule {
+            scenario: base.clone(),
+            cfg: system_sim::config::SimConfig { duration_ns: 4_000_000_000, ..Default::default() },
+            faults: system_sim::schedule::parse(&f).unwrap(),
+            seed: 1,
+        };
+    }
     if std::env::var("CLEAN").is_ok() {
         s.scenario.mocap.position_noise_m = 0.0;
         s.scenario.mocap.yaw_noise_rad = 0.0;

@@ -50,6 +50,16 @@ impl Bounds {
         }
     }
 
+    /// Whether the run is the safe mode's own model in time: every link and step instant (the
+    /// pose acted on the instant it is captured, its command applied the instant it is sent).
+    pub fn instant(&self) -> bool {
+        self.latency_ns == 0
+            && self.pose_link_ns == 0
+            && self.command_link_ns == 0
+            && self.feedback_link_ns == 0
+            && self.step_ns == 0
+    }
+
     /// Poses stop, or every pose is refused: STOP at the latest this long after the capture of
     /// the last pose the daemon accepted (its pose deadline; a run of refused poses can only
     /// bring it earlier).
@@ -91,9 +101,10 @@ impl Bounds {
 
     /// The delay of a `delay` fault whose pose reaches the daemon `margin_ns` before (negative:
     /// after) its pose deadline: the frame before it set the deadline, a frame before its
-    /// capture.
+    /// capture; it is published the delay after its capture (longer than the source's latency)
+    /// and crosses the link. Exact to the nanosecond's rounding of the frame instants.
     pub fn delay_to_deadline_ms(&self, margin_ns: i64) -> f64 {
-        let arrival = self.daemon.pose_deadline_ns as i64 - self.frame_ns as i64 - margin_ns;
-        (arrival - self.latency_ns as i64 - self.pose_link_ns as i64) as f64 * 1e-6
+        let after_capture = self.daemon.pose_deadline_ns as i64 - self.frame_ns as i64 - margin_ns;
+        (after_capture - self.pose_link_ns as i64) as f64 * 1e-6
     }
 }

@@ -78,7 +78,7 @@ pub fn all(s: &Scenario, b: &Bounds, trace: &Trace) -> Vec<Violation> {
     watchdog(b, trace, &mut v);
     recovery(b, trace, &mut v);
     if s.daemon.controller == ControllerKind::Safe {
-        obstacles(s, trace, &mut v);
+        obstacles(s, b, trace, &mut v);
     }
     the_end(trace, &mut v);
     v
@@ -178,6 +178,8 @@ fn provenance(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
     // The order rules hold within one life of the daemon (a new one judges the stream afresh).
     let life = |t: u64| daemon_starts.iter().filter(|&&d| d <= t).count();
     let mut acted: Option<(usize, MocapPose)> = None;
+    // The newest feedback stamp taken by each command's pose receipt (receipts only grow).
+    let (mut fb_next, mut newest_fb) = (0, None::<u64>);
     for c in trace.commands.iter().filter(|c| is_acting(c)) {
         let at = c.publish_time_ns;
         let key = (c.pose_frame, c.pose_capture_time_ns);
@@ -246,7 +248,10 @@ fn provenance(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
             }
         }
         acted = Some((life(at), *p));
-        let newest_fb = trace.feedback_taken.iter().take_while(|(t, _)| *t <= r).map(|(_, s)| *s).max();
+        while let Some(&(_, stamp)) = trace.feedback_taken.get(fb_next).filter(|(t, _)| *t <= r) {
+            newest_fb = Some(newest_fb.map_or(stamp, |n| n.max(stamp)));
+            fb_next += 1;
+        }
         if newest_fb.is_none_or(|s| s + b.daemon.feedback_max_age_ns < r) {
             fail(
                 v,
@@ -513,18 +518,21 @@ pub fn clearance(s: &Scenario, trace: &Trace) -> Clearance {
     }
 }
 
-/// The driven robot stays `floor` clear of every obstacle while it moves (the margin where its
-/// pose is measured exactly; the boundary itself where noise moves the measured pose), or no
-/// closer than a coast left it: the safe mode takes it from there, never deeper.
-fn obstacles(s: &Scenario, trace: &Trace, v: &mut Vec<Violation>) {
-    let exact = s.mocap.position_noise_m == 0.0 && s.mocap.yaw_noise_rad == 0.0;
-    let floor = if exact { s.safe.margin_m } else { 0.0 };
+/// The driven robot stays `floor` clear of every obstacle while it moves, or no closer than a
+/// coast left it (the safe mode takes it from there, never deeper). The floor is the margin in
+/// the safe mode's own model (the pose exact, acted on at once: [`Bounds::instant`]), less the
+/// filter's rounding allowance per step (`docs/safety.md`); elsewhere the boundary itself, as
+/// noise and latency eat into the margin by design.
+fn obstacles(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
+    let exact = s.mocap.position_noise_m == 0.0 && s.mocap.yaw_noise_rad == 0.0 && b.instant();
+    let steps = trace.commands.len() as f64;
+    let floor = if exact { s.safe.margin_m - controller::safe::filter::ROUNDING_M * steps } else { 0.0 };
     let (driven, _) = split_by_coasting(s, trace);
     let worst = driven
         .into_iter()
         .filter(|(t, _)| moving(t))
         .map(|(t, left_at)| (clearance_of(s, t), floor.min(left_at), t.time_ns))
-        .filter(|(c, allowed, _)| *c < allowed - 1e-6)
+        .filter(|(c, allowed, _)| c < allowed)
         .min_by(|a, b| a.0.total_cmp(&b.0));
     if let Some((c, allowed, at)) = worst {
         fail(

@@ -4,7 +4,8 @@
 //! simulation can place exactly: a process paused, killed or restarted at a nanosecond, a link
 //! slowed, a control step lengthened. A run is deterministic ([`digest`]); what it leaves
 //! ([`trace`]) is what the checks judge ([`check`]), against bounds derived from the scenario
-//! ([`bounds`]); [`vopr`] draws random schedules by the thousand.
+//! ([`bounds`]); [`suite`] holds each fault to its bound, [`vopr`] draws random schedules by
+//! the thousand.
 
 pub mod bounds;
 pub mod check;
@@ -13,5 +14,6 @@ pub mod digest;
 pub mod kernel;
 pub mod link;
 pub mod schedule;
+pub mod suite;
 pub mod trace;
 pub mod vopr;

@@ -206,7 +206,7 @@ mod tests {
         l.subscribe();
         let mut r = rng();
         for i in 0..50u64 {
-            l.send(i * 10, i, &mut r);
+            l.send(i * 10_000, i, &mut r);
         }
         let mut last = 0;
         let mut got = Vec::new();

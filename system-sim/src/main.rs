@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 use scenario::Scenario;
-use system_sim::{bounds::Bounds, check, config::SimConfig, kernel, schedule, vopr};
+use system_sim::{bounds::Bounds, check, config::SimConfig, kernel, schedule, suite, vopr};
 
 #[derive(Parser)]
 #[command(version, about = "The whole system (bridge, daemon, plant) in virtual time, faster than real time")]
@@ -27,6 +27,12 @@ enum Command {
         /// The schedule (`system_sim::schedule`): e.g. `pause:daemon@1.5+300,dropout@2+50`.
         #[arg(long, default_value = "")]
         faults: String,
+    },
+    /// The fault suite's table, every fault's bound and simulated reaction; with `--write`,
+    /// into that document's table section.
+    FaultTable {
+        #[arg(long)]
+        write: Option<PathBuf>,
     },
     /// Random fault schedules.
     Vopr {
@@ -65,6 +71,20 @@ fn main() -> anyhow::Result<()> {
                 println!("VIOLATION {v}");
             }
             anyhow::ensure!(violations.is_empty(), "{} invariants broken", violations.len());
+        }
+        Command::FaultTable { write } => {
+            let table = suite::table().map_err(anyhow::Error::msg)?;
+            match write {
+                None => print!("{table}"),
+                Some(doc) => {
+                    let text = std::fs::read_to_string(&doc)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", doc.display()))?;
+                    let text = suite::with_table(&text, &table)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", doc.display()))?;
+                    std::fs::write(&doc, text)?;
+                    println!("{}: {} faults", doc.display(), suite::CASES.len());
+                }
+            }
         }
         Command::Vopr { scenario, seed, count, keep } => {
             let s = Scenario::load(&scenario)?;

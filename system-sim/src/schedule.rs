@@ -312,7 +312,7 @@ mod tests {
             ("pause:daemon@1", "`pause` needs a duration"),
             ("link-loss:pose@1+10=2", "at most 1, got 2"),
             ("link-delay:wire@1+10=2", "no link `wire`"),
-            ("future@1+50", "`offset_ms`"),
+            ("future@1+50", "`fault.offset_ms`: must be a finite number > 0, got 0"),
             ("dropout:daemon@1+50", "`dropout` takes no `:TARGET`"),
             ("dropout", "no `@AT_S`"),
             ("compute@1+10=5/0", "EVERY must be at least 1"),

@@ -53,8 +53,11 @@ impl Schedule {
             scenario.obstacles.clear();
         }
         scenario.mocap.seed = seed;
-        // Half the schedules measure the pose exactly: there the margin is an invariant too.
-        if rng.random_bool(0.5) {
+        // A quarter of the schedules run the safe mode's own model: the pose measured exactly,
+        // taken and acted on at once. There the margin is an invariant too
+        // ([`crate::check`]); elsewhere noise and latency eat into it by design.
+        let ideal = rng.random_bool(0.25);
+        if ideal {
             scenario.mocap.position_noise_m = 0.0;
             scenario.mocap.yaw_noise_rad = 0.0;
         }
@@ -63,7 +66,7 @@ impl Schedule {
             let lo = rng.random_range(10_000..100_000);
             Delay::Uniform(lo, lo + rng.random_range(0..900_000))
         };
-        let cfg = SimConfig {
+        let mut cfg = SimConfig {
             duration_ns: DURATION_NS,
             seed,
             delays: [delay(&mut rng), delay(&mut rng), delay(&mut rng), delay(&mut rng)],
@@ -71,8 +74,11 @@ impl Schedule {
             compute_jitter_ns: rng.random_range(0..50_000),
             ..SimConfig::default()
         };
+        if ideal {
+            (cfg.delays, cfg.compute_ns, cfg.compute_jitter_ns) = ([Delay::Fixed(0); 4], 0, 0);
+        }
         let n = rng.random_range(1..=6);
-        let mut faults: Vec<SimFault> = (0..n).map(|_| draw_fault(&mut rng)).collect();
+        let mut faults: Vec<SimFault> = (0..n).map(|_| draw_fault(&mut rng, ideal)).collect();
         if let Some(keep) = keep {
             faults =
                 faults.into_iter().enumerate().filter(|(i, _)| keep.contains(i)).map(|(_, f)| f).collect();
@@ -89,12 +95,14 @@ impl Schedule {
     }
 }
 
-fn draw_fault(rng: &mut StdRng) -> SimFault {
+/// One fault; in the ideal model none that slows a link or a step.
+fn draw_fault(rng: &mut StdRng, ideal: bool) -> SimFault {
     let at_ns = rng.random_range(FAULTS_FROM_NS..FAULTS_UNTIL_NS);
     let ms = |rng: &mut StdRng, lo: u64, hi: u64| rng.random_range(lo..=hi) * 1_000_000;
     let process = |rng: &mut StdRng| Process::ALL[rng.random_range(0..Process::ALL.len())];
     let link = |rng: &mut StdRng| LinkName::ALL[rng.random_range(0..LinkName::ALL.len())];
-    match rng.random_range(0..8) {
+    let kinds = if ideal { [0, 1, 2, 3, 4, 7].as_slice() } else { [0, 1, 2, 3, 4, 5, 6, 7].as_slice() };
+    match kinds[rng.random_range(0..kinds.len())] {
         0 | 1 => {
             let kinds: Vec<FaultKind> = FaultKind::ALL
                 .into_iter()

@@ -1,0 +1,102 @@
+//! The system in virtual time: every fault of the suite held to its exact bound, a seed
+//! replayed bit for bit, the fault table of `docs/faults.md` as the suite gives it, and the
+//! random schedules.
+
+use system_sim::suite::{assert_case, scenario};
+use system_sim::{config::SimConfig, kernel, schedule, suite, vopr};
+
+macro_rules! fault_tests {
+    ($($name:ident)*) => {$(
+        #[test]
+        fn $name() {
+            assert_case(stringify!($name));
+        }
+    )*};
+}
+
+fault_tests! {
+    pose_dropout pose_stream_frozen pose_capture_time_in_the_future pose_capture_time_going_backwards
+    pose_frame_number_repeated pose_nan pose_inf pose_position_jump pose_yaw_jump pose_not_tracked
+    pose_burst pose_frames_reordered pose_frame_numbers_reset pose_just_inside_the_deadline
+    pose_just_past_the_deadline wheel_feedback_stops wheel_feedback_goes_stale lying_commands
+    daemon_compute_overrun mocap_bridge_sigkill mocap_bridge_sigkill_restarted mocap_bridge_sigstop_sigcont
+    mocap_bridge_sigterm daemon_sigkill daemon_sigkill_restarted daemon_sigstop_sigcont daemon_sigterm
+    plant_sigkill plant_sigkill_restarted plant_sigstop_sigcont plant_sigterm
+}
+
+#[test]
+fn every_case_of_the_suite_has_its_test() {
+    let source = include_str!("virtual_time.rs");
+    for c in suite::CASES {
+        assert!(source.contains(&format!(" {}", c.name)), "case {} has no test", c.name);
+    }
+}
+
+#[test]
+fn a_seed_replays_bit_for_bit() {
+    let s = scenario();
+    let faults = schedule::parse(
+        "pause:daemon@1.5+120,dropout@2+40,kill:mocap-bridge@2.5+150,link-delay:command@3+200=2",
+    )
+    .unwrap();
+    let cfg = SimConfig { duration_ns: 5_000_000_000, seed: 7, ..SimConfig::default() };
+    let a = kernel::run(&s, &cfg, &faults);
+    let b = kernel::run(&s, &cfg, &faults);
+    // Every message that travelled, field by field to the bit, and when.
+    assert_eq!(a.digest, b.digest);
+    assert_eq!(a.commands.len(), b.commands.len());
+    // Another seed draws other stream ids: another digest.
+    let c = kernel::run(&s, &SimConfig { seed: 8, ..cfg }, &faults);
+    assert_ne!(a.digest, c.digest);
+}
+
+#[test]
+fn the_fault_table_of_the_docs_is_the_suites() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/faults.md");
+    let doc = std::fs::read_to_string(path).unwrap();
+    let table = suite::table().unwrap_or_else(|e| panic!("{e}"));
+    let want = suite::with_table(&doc, &table).unwrap();
+    assert!(
+        doc == want,
+        "docs/faults.md's fault table is stale: run `system-sim fault-table --write docs/faults.md`"
+    );
+}
+
+/// The commit's seed (so a failure in CI replays from the hash), or `VOPR_SEED`.
+fn commit_seed() -> u64 {
+    if let Ok(s) = std::env::var("VOPR_SEED") {
+        return s.parse().unwrap_or_else(|_| panic!("VOPR_SEED={s} is not a number"));
+    }
+    let head = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    head.and_then(|h| u64::from_str_radix(&h[..16.min(h.len())], 16).ok()).unwrap_or(1)
+}
+
+#[test]
+fn ten_thousand_random_schedules_break_no_invariant() {
+    let count: u64 = std::env::var("VOPR_COUNT").map_or(10_000, |c| c.parse().expect("VOPR_COUNT"));
+    let seed = commit_seed();
+    let started = std::time::Instant::now();
+    let failures = vopr::run_many(&scenario(), seed, count);
+    println!(
+        "VOPR: {count} schedules of {} s from seed {seed} in {:.1} s",
+        vopr::DURATION_NS as f64 * 1e-9,
+        started.elapsed().as_secs_f64()
+    );
+    for f in &failures {
+        println!("VOPR FAILURE seed {}: {}\n  replay: {}", f.seed, f.faults, f.command);
+        for v in &f.violations {
+            println!("  {v}");
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {count} schedules failed (above, each with its replay)",
+        failures.len()
+    );
+}
