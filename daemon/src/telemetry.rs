@@ -105,16 +105,19 @@ pub struct RunFiles {
     commands: BufWriter<File>,
     misses: BufWriter<File>,
     rejections: BufWriter<File>,
-    journal: BufWriter<File>,
+    journal: Option<BufWriter<File>>,
 }
 
 impl RunFiles {
-    pub fn create(dir: &Path) -> std::io::Result<Self> {
+    /// The files in `dir`; the journal only `with_journal` (a real process's: a simulation
+    /// gives its core nothing a replay would need).
+    pub fn create(dir: &Path, with_journal: bool) -> std::io::Result<Self> {
+        let journal = with_journal.then(|| File::create(dir.join(crate::journal::FILE)).map(BufWriter::new));
         Ok(Self {
             commands: csv_file(dir, COMMANDS_FILE, CSV_HEADER)?,
             misses: csv_file(dir, MISSES_FILE, MISSES_HEADER)?,
             rejections: csv_file(dir, REJECTIONS_FILE, REJECTIONS_HEADER)?,
-            journal: BufWriter::new(File::create(dir.join(crate::journal::FILE))?),
+            journal: journal.transpose()?,
         })
     }
 
@@ -128,7 +131,10 @@ impl RunFiles {
             Telemetry::DeadlineMiss { since_ns, detected_ns, periods } => {
                 writeln!(self.misses, "{since_ns},{detected_ns},{periods}")
             }
-            Telemetry::Input(input) => crate::journal::write(&mut self.journal, &input),
+            Telemetry::Input(input) => match self.journal.as_mut() {
+                Some(j) => crate::journal::write(j, &input),
+                None => Ok(()),
+            },
             Telemetry::FeedbackRejected { .. } | Telemetry::Transition { .. } | Telemetry::Snapshot(_) => {
                 Ok(())
             }
@@ -136,7 +142,7 @@ impl RunFiles {
     }
 
     pub fn finish(self) -> std::io::Result<()> {
-        for mut w in [self.commands, self.misses, self.rejections, self.journal] {
+        for mut w in [self.commands, self.misses, self.rejections].into_iter().chain(self.journal) {
             w.flush()?;
         }
         Ok(())
@@ -161,7 +167,7 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
     // Ports cannot move between threads: this thread has its own node for the status.
     let ipc = Ipc::new(nodes::DAEMON_TELEMETRY)?;
     let status = ipc.sender::<DaemonStatus>()?;
-    let mut files = run_dir.as_deref().map(RunFiles::create).transpose()?;
+    let mut files = run_dir.as_deref().map(|d| RunFiles::create(d, true)).transpose()?;
     let mut compute_ns: Vec<u64> = Vec::with_capacity(4096);
     let mut seq = 0;
     let mut unpaired_logged = 0;
@@ -209,7 +215,7 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                     unpaired_logged = unpaired;
                 }
                 seq += 1;
-                status.send(&status_message(&s, seq, &mut compute_ns))?;
+                status.send(&status_message(&s, seq, &mut compute_ns, monotonic_ns()))?;
             }
             Telemetry::Input(_) => {}
         }
@@ -242,8 +248,9 @@ fn write_row(w: &mut impl Write, c: &TorqueCommand) -> std::io::Result<()> {
     )
 }
 
-/// The status message; compute-time percentiles over the commands since the last status.
-fn status_message(s: &Snapshot, seq: u64, compute_ns: &mut Vec<u64>) -> DaemonStatus {
+/// The status message number `seq`, sent at `time_ns`; compute-time percentiles over the
+/// commands since the last status (`compute_ns`, emptied).
+pub fn status_message(s: &Snapshot, seq: u64, compute_ns: &mut Vec<u64>, time_ns: u64) -> DaemonStatus {
     compute_ns.sort_unstable();
     let pct =
         |p: f64| compute_ns.get(((compute_ns.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0);
@@ -252,7 +259,7 @@ fn status_message(s: &Snapshot, seq: u64, compute_ns: &mut Vec<u64>) -> DaemonSt
         mode: s.mode,
         stop_reason: s.stop_reason,
         seq,
-        time_ns: monotonic_ns(),
+        time_ns,
         poses_accepted: s.counters.poses_accepted,
         poses_rejected: s.counters.poses_rejected,
         rejected_by_reason: s.counters.rejected_by_reason,

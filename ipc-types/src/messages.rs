@@ -9,7 +9,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 use schemars::JsonSchema;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::services::Qos;
 
@@ -71,7 +71,7 @@ pub mod quality {
 }
 
 /// One motion-capture frame of one rigid body (mocap-bridge -> daemon).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::MocapPose.v1")]
 pub struct MocapPose {
@@ -100,7 +100,7 @@ message!(MocapPose, version 1, topic "robot/mocap/pose", buffer 8, history 0);
 /// A frame of another tracked rigid body (an obstacle, a person): mocap-bridge -> whoever
 /// watches (not the controller yet). Its own topic, so the daemon's pose stream holds the robot
 /// only; the frame's `body_id` says which body.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::TrackedBodyPose.v1")]
 pub struct TrackedBodyPose {
@@ -151,7 +151,7 @@ wire_enum! {
 }
 
 /// One wheel-torque command (daemon -> plant).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::TorqueCommand.v3")]
 pub struct TorqueCommand {
@@ -211,7 +211,7 @@ wire_enum! {
 }
 
 /// Wheel state as the motor drivers report it (plant -> daemon).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::ActuatorFeedback.v1")]
 pub struct ActuatorFeedback {
@@ -243,7 +243,7 @@ pub struct ActuatorFeedback {
 message!(ActuatorFeedback, version 1, topic "robot/plant/feedback", buffer 4, history 1);
 
 /// The simulated robot's true state (plant -> simulated mocap source, evaluation).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::PlantState.v1")]
 pub struct PlantState {
@@ -293,7 +293,7 @@ wire_enum! {
 }
 
 /// The daemon's health, published at a low rate.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
 #[repr(C)]
 #[type_name("robot::DaemonStatus.v2")]
 pub struct DaemonStatus {

@@ -192,3 +192,19 @@ impl Injector {
         }
     }
 }
+
+/// `faults.csv` of a run directory: the frames a fault touched.
+pub fn write_csv(path: &std::path::Path, touched: &[Record]) -> std::io::Result<()> {
+    let mut csv = String::from("frame,kind,capture_ns,scheduled_ns,published\n");
+    for r in touched {
+        csv.push_str(&format!(
+            "{},{},{},{},{}\n",
+            r.frame,
+            r.kind.name(),
+            r.capture_ns,
+            r.scheduled_ns,
+            r.published
+        ));
+    }
+    std::fs::write(path, csv)
+}

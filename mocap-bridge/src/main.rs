@@ -91,18 +91,7 @@ fn main() -> anyhow::Result<()> {
     if let Some(dir) = &cli.run_dir {
         std::fs::write(dir.join("mocap.json"), serde_json::to_string_pretty(&report)?)?;
         if !fault_log.is_empty() {
-            let mut csv = String::from("frame,kind,capture_ns,scheduled_ns,published\n");
-            for r in &fault_log {
-                csv.push_str(&format!(
-                    "{},{},{},{},{}\n",
-                    r.frame,
-                    r.kind.name(),
-                    r.capture_ns,
-                    r.scheduled_ns,
-                    r.published
-                ));
-            }
-            std::fs::write(dir.join("faults.csv"), csv)?;
+            mocap_bridge::faults::write_csv(&dir.join("faults.csv"), &fault_log)?;
         }
     }
     Ok(())

@@ -21,7 +21,7 @@ use crate::scene::Scene;
 use crate::tap::{Tap, TapCounts};
 
 /// The file in the run directory.
-pub const FILE: &str = "run.mcap";
+
 /// The loop's period [ns]: at 1 kHz on the fastest topic the deep subscriptions hold 128 such
 /// periods, so the recorder may be descheduled for a quarter second before it loses anything.
 const PERIOD_NS: u64 = 2_000_000;
@@ -116,7 +116,7 @@ pub fn run(
     shutdown: impl Fn() -> bool,
 ) -> Result<RecorderSummary> {
     let ipc = Ipc::new(nodes::RECORDER)?;
-    let file = run_dir.join(FILE);
+    let file = run_dir.join(recording::channels::FILE);
     let options =
         McapWriteOptions::new().compression(Some(McapCompression::Lz4)).chunk_size(Some(CHUNK_BYTES));
     let writer = McapWriter::with_options(options)

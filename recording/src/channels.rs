@@ -7,6 +7,9 @@ use ipc_types::messages::{
 use schemars::JsonSchema;
 use serde::Serialize;
 
+/// A recording's name in its run directory.
+pub const FILE: &str = "run.mcap";
+
 /// The message encoding of every channel of the system's own messages.
 pub const JSON: &str = "json";
 /// The schema encoding of those channels.

@@ -7,9 +7,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use mcap::read::{LinearReader, MessageStream, Options};
 use mcap::records::Record;
+use serde::de::{self, DeserializeOwned, Deserializer, IntoDeserializer, Visitor};
 use serde_json::Value;
 
-use crate::channels::{JSON, SCENARIO_METADATA};
+use crate::channels::{JSON, Recorded, SCENARIO_METADATA};
 
 /// One channel of a recording.
 #[derive(Debug, Default)]
@@ -106,6 +107,20 @@ impl Recording {
             .collect()
     }
 
+    /// The messages of `T`'s channel, decoded ([`decode`]), with their log times.
+    pub fn messages<T: Recorded + DeserializeOwned>(&self) -> Result<Vec<(u64, T)>> {
+        let topic = crate::channels::topic::<T>();
+        self.json(&topic)?
+            .iter()
+            .enumerate()
+            .map(|(i, (t, v))| {
+                decode(v)
+                    .map(|m| (*t, m))
+                    .with_context(|| format!("{}: {topic}, message {i}", self.path.display()))
+            })
+            .collect()
+    }
+
     /// The scenario the run used, as its file's text.
     pub fn scenario_toml(&self) -> Result<&str> {
         self.metadata
@@ -113,6 +128,49 @@ impl Recording {
             .and_then(|m| m.get("toml"))
             .map(String::as_str)
             .with_context(|| format!("{}: no `{SCENARIO_METADATA}` metadata record", self.path.display()))
+    }
+}
+
+/// A recorded message as its type: the JSON as written, where `null` stands for a number that was
+/// not finite (JSON has no NaN or infinity; both read back as NaN).
+pub fn decode<T: DeserializeOwned>(v: &Value) -> Result<T> {
+    Ok(T::deserialize(NanTolerant(v))?)
+}
+
+/// A JSON value as serde reads it, but a `null` reads as NaN where a number is wanted.
+struct NanTolerant<'a>(&'a Value);
+
+impl<'de, 'a> Deserializer<'de> for NanTolerant<'a> {
+    type Error = serde_json::Error;
+
+    fn deserialize_any<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, Self::Error> {
+        match self.0 {
+            Value::Null => visitor.visit_f64(f64::NAN),
+            Value::Bool(b) => visitor.visit_bool(*b),
+            Value::Number(n) => match (n.as_u64(), n.as_i64(), n.as_f64()) {
+                (Some(u), _, _) => visitor.visit_u64(u),
+                (_, Some(i), _) => visitor.visit_i64(i),
+                (_, _, Some(f)) => visitor.visit_f64(f),
+                _ => Err(de::Error::custom("a number that is none")),
+            },
+            Value::String(s) => visitor.visit_str(s),
+            Value::Array(a) => visitor.visit_seq(de::value::SeqDeserializer::new(a.iter().map(NanTolerant))),
+            Value::Object(o) => visitor.visit_map(de::value::MapDeserializer::new(
+                o.iter().map(|(k, v)| (k.as_str(), NanTolerant(v))),
+            )),
+        }
+    }
+
+    serde::forward_to_deserialize_any! {
+        bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string bytes byte_buf option unit
+        unit_struct newtype_struct seq tuple tuple_struct map struct enum identifier ignored_any
+    }
+}
+
+impl<'de, 'a> IntoDeserializer<'de, serde_json::Error> for NanTolerant<'a> {
+    type Deserializer = Self;
+    fn into_deserializer(self) -> Self {
+        self
     }
 }
 

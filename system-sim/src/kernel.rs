@@ -486,6 +486,12 @@ impl<'a> Kernel<'a> {
         }
         self.coasted_to(self.now);
         self.trace.end_ns = self.now;
+        self.trace.links = vec![
+            (LinkName::Pose.name(), self.pose.counts),
+            (LinkName::Command.name(), self.command.counts),
+            (LinkName::Feedback.name(), self.feedback.counts),
+            (LinkName::Truth.name(), self.truth.counts),
+        ];
     }
 }
 
@@ -560,8 +566,9 @@ impl DaemonIo for DaemonSim<'_> {
         self.trace.commands.push(*cmd);
     }
     fn telemetry(&mut self, event: Telemetry) {
-        if !matches!(event, Telemetry::Snapshot(_)) {
-            self.trace.daemon_events.push(event);
+        match event {
+            Telemetry::Snapshot(s) => self.trace.daemon_snapshots.push(s),
+            e => self.trace.daemon_events.push(e),
         }
     }
     /// The step's compute time: the configured time, a drawn jitter, and what a `compute`

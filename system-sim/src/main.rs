@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 use scenario::Scenario;
-use system_sim::{bounds::Bounds, check, config::SimConfig, kernel, schedule, suite, vopr};
+use system_sim::{bounds::Bounds, check, config::SimConfig, kernel, run_dir, schedule, suite, vopr};
 
 #[derive(Parser)]
 #[command(version, about = "The whole system (bridge, daemon, plant) in virtual time, faster than real time")]
@@ -27,6 +27,13 @@ enum Command {
         /// The schedule (`system_sim::schedule`): e.g. `pause:daemon@1.5+300,dropout@2+50`.
         #[arg(long, default_value = "")]
         faults: String,
+        /// Writes the run's directory here (as a real run's: commands.csv, summary.json,
+        /// run.mcap, the plots); it must not exist or be empty.
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        /// With --run-dir: no plots (faster).
+        #[arg(long)]
+        no_plots: bool,
     },
     /// The fault suite's table, every fault's bound and simulated reaction; with `--write`,
     /// into that document's table section.
@@ -51,8 +58,16 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
-        Command::Run { scenario, seed, duration, faults } => {
+        Command::Run { scenario, seed, duration, faults, run_dir, no_plots } => {
             let s = Scenario::load(&scenario)?;
+            if let Some(dir) = &run_dir {
+                let used = std::fs::read_dir(dir).map(|mut d| d.next().is_some()).unwrap_or(false);
+                anyhow::ensure!(
+                    !used,
+                    "--run-dir {}: not empty (its reports would mix with this run's)",
+                    dir.display()
+                );
+            }
             let faults = schedule::parse(&faults)?;
             let cfg = SimConfig { seed, duration_ns: (duration * 1e9) as u64, ..SimConfig::default() };
             let started = std::time::Instant::now();
@@ -69,6 +84,10 @@ fn main() -> anyhow::Result<()> {
             );
             for v in &violations {
                 println!("VIOLATION {v}");
+            }
+            if let Some(dir) = &run_dir {
+                run_dir::write(dir, &s, &scenario, &cfg, &faults, &trace, &violations, !no_plots)?;
+                println!("run directory {}", dir.display());
             }
             anyhow::ensure!(violations.is_empty(), "{} invariants broken", violations.len());
         }

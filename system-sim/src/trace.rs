@@ -60,8 +60,9 @@ pub struct Trace {
     pub coasting: Vec<PlantState>,
     /// The feedback the daemon took: when, and its stamp.
     pub feedback_taken: Vec<(u64, u64)>,
-    /// What the daemon's core said, in order (the status snapshots left out).
+    /// What the daemon's core said, in order (its status snapshots kept apart).
     pub daemon_events: Vec<Telemetry>,
+    pub daemon_snapshots: Vec<Snapshot>,
     /// The last snapshot of each of the daemon's runs.
     pub daemon_ends: Vec<Snapshot>,
     /// What the plant's gate said, with the instant.
@@ -72,6 +73,8 @@ pub struct Trace {
     pub plant_ends: Vec<PlantSummary>,
     pub bridge_runs: Vec<BridgeRun>,
     pub life: Vec<(u64, Process, Life)>,
+    /// What each link counted, by topic.
+    pub links: Vec<(&'static str, crate::link::LinkCounts)>,
     /// The last instant of the run.
     pub end_ns: u64,
 }
