@@ -14,7 +14,7 @@ struct Cli {
     #[arg(long)]
     scenario: PathBuf,
     /// Where to write actuator.json.
-    #[arg(long)]
+    #[arg(long, value_parser = ipc_types::process::run_dir)]
     run_dir: Option<PathBuf>,
     /// The serial device, instead of hardware.odrive.device.
     #[arg(long)]

@@ -14,7 +14,7 @@ struct Cli {
     #[arg(long)]
     scenario: PathBuf,
     /// Where to write commands.csv and daemon.json.
-    #[arg(long)]
+    #[arg(long, value_parser = ipc_types::process::run_dir)]
     run_dir: Option<PathBuf>,
     /// Fault injection: delay every `--inject-every`-th control step by this many microseconds.
     #[arg(long)]

@@ -50,6 +50,34 @@ fn shutdown_flag() -> Arc<AtomicBool> {
     flag
 }
 
+/// `--run-dir`'s check, at start-up (a command-line value parser): a directory this process can
+/// write into, or an error that names the path (a run must not go to its end and then fail to
+/// write its reports).
+pub fn run_dir(arg: &str) -> Result<std::path::PathBuf, String> {
+    use std::os::unix::ffi::OsStrExt;
+    let path = std::path::PathBuf::from(arg);
+    match std::fs::metadata(&path) {
+        Err(e) => return Err(format!("{}: {e}", path.display())),
+        Ok(m) if !m.is_dir() => return Err(format!("{}: not a directory", path.display())),
+        Ok(_) => {}
+    }
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
+    // SAFETY: a valid NUL-terminated path; access(2) only reads it.
+    if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } != 0 {
+        return Err(format!("{}: not writable: {}", path.display(), std::io::Error::last_os_error()));
+    }
+    Ok(path)
+}
+
+/// A file a process writes at its end (`--out`, `--record-arrivals`): checked at start-up like
+/// [`run_dir`], in its directory.
+pub fn out_file(arg: &str) -> Result<std::path::PathBuf, String> {
+    let path = std::path::PathBuf::from(arg);
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    run_dir(&dir.to_string_lossy()).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(path)
+}
+
 /// Environment variable the supervisor (and the test harness) set for the processes it starts.
 pub const STOP_WITH_PARENT_ENV: &str = "ROBOT_STOP_WITH_PARENT";
 

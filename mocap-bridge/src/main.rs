@@ -22,7 +22,7 @@ struct Cli {
     #[arg(long)]
     scenario: PathBuf,
     /// Where to write mocap.json.
-    #[arg(long)]
+    #[arg(long, value_parser = ipc_types::process::run_dir)]
     run_dir: Option<PathBuf>,
     /// Overrides `mocap.spin_before_due_us` of the scenario.
     #[arg(long)]

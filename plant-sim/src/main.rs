@@ -39,10 +39,10 @@ enum Command {
         #[arg(long)]
         scenario: PathBuf,
         /// Where to write plant.json.
-        #[arg(long)]
+        #[arg(long, value_parser = ipc_types::process::run_dir)]
         run_dir: Option<PathBuf>,
         /// Writes every accepted command's arrival time here at exit (for latency measurements).
-        #[arg(long)]
+        #[arg(long, value_parser = ipc_types::process::out_file)]
         record_arrivals: Option<PathBuf>,
     },
     /// The robot behind an emulated ODrive: answers the ASCII protocol on a pseudo-terminal
@@ -54,7 +54,7 @@ enum Command {
         #[arg(long)]
         link: PathBuf,
         /// Where to write plant.json.
-        #[arg(long)]
+        #[arg(long, value_parser = ipc_types::process::run_dir)]
         run_dir: Option<PathBuf>,
         /// The scenario's ODrive faults start at the first SIGUSR1 instead of at start-up.
         #[arg(long)]

@@ -14,7 +14,7 @@ use clap::Parser;
 struct Args {
     #[arg(long)]
     scenario: PathBuf,
-    #[arg(long)]
+    #[arg(long, value_parser = ipc_types::process::run_dir)]
     run_dir: PathBuf,
     /// Serve the channels on a Foxglove WebSocket (also `recorder.live` in the scenario).
     #[arg(long)]

@@ -9,7 +9,7 @@ use stall_probe::{Config, run};
 #[derive(Parser)]
 #[command(version, about = "Records the machine's own stalls (late wake-ups) beside a run")]
 struct Cli {
-    #[arg(long)]
+    #[arg(long, value_parser = ipc_types::process::out_file)]
     out: PathBuf,
     /// Sleep period [us].
     #[arg(long, default_value_t = 1000)]

@@ -26,7 +26,7 @@ struct Cli {
     #[arg(long)]
     scenario: PathBuf,
     /// Where to write vrpn-sim-server.json.
-    #[arg(long)]
+    #[arg(long, value_parser = ipc_types::process::run_dir)]
     run_dir: Option<PathBuf>,
 }
 
