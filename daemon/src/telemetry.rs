@@ -141,6 +141,17 @@ impl RunFiles {
         }
     }
 
+    /// Writes out what is buffered (a process killed later loses only what came after).
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        for w in [&mut self.commands, &mut self.misses, &mut self.rejections]
+            .into_iter()
+            .chain(self.journal.as_mut())
+        {
+            w.flush()?;
+        }
+        Ok(())
+    }
+
     pub fn finish(self) -> std::io::Result<()> {
         for mut w in [self.commands, self.misses, self.rejections].into_iter().chain(self.journal) {
             w.flush()?;
@@ -205,6 +216,10 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                 );
             }
             Telemetry::Snapshot(s) => {
+                // At the status rate: a daemon killed loses at most a status period of its files.
+                if let Some(f) = files.as_mut() {
+                    f.flush()?;
+                }
                 let unpaired = s.poses_from_unpaired + s.feedback_from_unpaired;
                 if unpaired > unpaired_logged {
                     tracing::warn!(

@@ -61,7 +61,8 @@ pub fn run_dir(arg: &str) -> Result<std::path::PathBuf, String> {
         Ok(m) if !m.is_dir() => return Err(format!("{}: not a directory", path.display())),
         Ok(_) => {}
     }
-    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes())
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     // SAFETY: a valid NUL-terminated path; access(2) only reads it.
     if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } != 0 {
         return Err(format!("{}: not writable: {}", path.display(), std::io::Error::last_os_error()));

@@ -30,7 +30,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use actuator::gate::GateEvent;
 use daemon::events::Telemetry;
 use ipc_types::messages::{
-    CommandMode, MocapPose, PlantState, RejectReason, StopReason, TorqueCommand, quality,
+    CommandMode, MocapPose, PlantMode, PlantState, RejectReason, StopReason, TorqueCommand, quality,
 };
 use scenario::{ControllerKind, Scenario};
 
@@ -70,9 +70,8 @@ pub struct Clearance {
 
 /// Every invariant of the module's documentation on `trace`.
 pub fn all(s: &Scenario, b: &Bounds, trace: &Trace) -> Vec<Violation> {
-    let mut v = Vec::new();
-    validity(s, b, trace, &mut v);
-    provenance(s, b, trace, &mut v);
+    let mut v = stall_proof(s, b, trace);
+    validity(s, trace, &mut v);
     pose_deadline(b, trace, &mut v);
     feedback_deadline(b, trace, &mut v);
     watchdog(b, trace, &mut v);
@@ -80,6 +79,19 @@ pub fn all(s: &Scenario, b: &Bounds, trace: &Trace) -> Vec<Violation> {
     if s.daemon.controller == ControllerKind::Safe {
         obstacles(s, b, trace, &mut v);
     }
+    v
+}
+
+/// The invariants that hold whatever the machine does, judged by the processes' own stamps: a
+/// real run's recording must pass them too ([`crate::recorded`]). What the daemon acted on
+/// (provenance), how it resumed (recovery), what its commands promise, that the plant applied
+/// no TRACK past its validity by its feedback, and the last command.
+pub fn stall_proof(s: &Scenario, b: &Bounds, trace: &Trace) -> Vec<Violation> {
+    let mut v = Vec::new();
+    provenance(s, b, trace, &mut v);
+    recovery(b, trace, &mut v);
+    promises(b, trace, &mut v);
+    feedback_in_force(trace, &mut v);
     the_end(trace, &mut v);
     v
 }
@@ -100,7 +112,7 @@ fn accepted(trace: &Trace) -> Vec<(u64, (u64, u64))> {
         .collect()
 }
 
-fn validity(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
+fn validity(s: &Scenario, trace: &Trace, v: &mut Vec<Violation>) {
     let by_id: BTreeMap<(u64, u64), &TorqueCommand> =
         trace.commands.iter().map(|c| ((c.seq, c.publish_time_ns), c)).collect();
     let lies: BTreeSet<(u64, u64)> = trace.lies.iter().map(|c| (c.seq, c.publish_time_ns)).collect();
@@ -108,11 +120,6 @@ fn validity(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
     for &(arrival, id) in &accepted {
         if lies.contains(&id) {
             fail(v, "validity", arrival, format!("a lying command (number {}) was obeyed", id.0));
-        }
-    }
-    for c in trace.commands.iter().filter(|c| c.mode == CommandMode::Track as u8) {
-        if c.valid_until_ns > c.pose_capture_time_ns + b.command_validity_ns {
-            fail(v, "validity", c.publish_time_ns, format!("command {} valid past its pose's hold", c.seq));
         }
     }
     let max_age = (s.plant.command_max_age_ms * 1e6) as u64;
@@ -144,6 +151,47 @@ fn validity(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
                     c.seq, to, c.valid_until_ns, c.publish_time_ns
                 ),
             );
+        }
+    }
+}
+
+/// No command promises more validity than its pose allows.
+fn promises(b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
+    for c in trace.commands.iter().filter(|c| c.mode == CommandMode::Track as u8) {
+        if c.valid_until_ns > c.pose_capture_time_ns + b.command_validity_ns {
+            fail(v, "validity", c.publish_time_ns, format!("command {} valid past its pose's hold", c.seq));
+        }
+    }
+}
+
+/// The plant's feedback says TRACK only while the command it names is valid (its stamp is the
+/// plant's own clock).
+fn feedback_in_force(trace: &Trace, v: &mut Vec<Violation>) {
+    for f in trace.feedback.iter().filter(|f| f.plant_mode == PlantMode::Track as u8) {
+        // The command it took last: that number, published before it arrived (numbers restart
+        // with a daemon).
+        let c = trace
+            .commands
+            .iter()
+            .rev()
+            .find(|c| c.seq == f.last_command_seq && c.publish_time_ns <= f.last_command_receive_ns);
+        match c {
+            Some(c) if c.mode == CommandMode::Track as u8 && f.time_ns <= c.valid_until_ns => {}
+            Some(c) => fail(
+                v,
+                "validity",
+                f.time_ns,
+                format!(
+                    "the plant tracked at {} ns on command {} (valid until {})",
+                    f.time_ns, c.seq, c.valid_until_ns
+                ),
+            ),
+            None => fail(
+                v,
+                "validity",
+                f.time_ns,
+                format!("the plant tracked on command {} the daemon never sent", f.last_command_seq),
+            ),
         }
     }
 }
@@ -252,7 +300,8 @@ fn provenance(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
             newest_fb = Some(newest_fb.map_or(stamp, |n| n.max(stamp)));
             fb_next += 1;
         }
-        if newest_fb.is_none_or(|s| s + b.daemon.feedback_max_age_ns < r) {
+        let known = !trace.takes_unknown.iter().any(|&(a, z)| (a..z).contains(&r));
+        if known && newest_fb.is_none_or(|s| s + b.daemon.feedback_max_age_ns < r) {
             fail(
                 v,
                 "provenance",

@@ -13,6 +13,7 @@ pub mod config;
 pub mod digest;
 pub mod kernel;
 pub mod link;
+pub mod recorded;
 pub mod run_dir;
 pub mod schedule;
 pub mod suite;

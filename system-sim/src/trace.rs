@@ -60,6 +60,9 @@ pub struct Trace {
     pub coasting: Vec<PlantState>,
     /// The feedback the daemon took: when, and its stamp.
     pub feedback_taken: Vec<(u64, u64)>,
+    /// Where what the daemon took is not known (a real daemon killed before its journal was
+    /// written out): `[from, to)`.
+    pub takes_unknown: Vec<(u64, u64)>,
     /// What the daemon's core said, in order (its status snapshots kept apart).
     pub daemon_events: Vec<Telemetry>,
     pub daemon_snapshots: Vec<Snapshot>,

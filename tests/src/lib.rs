@@ -1,8 +1,6 @@
 //! Shared pieces of the oracles, system tests and benchmarks.
 
 pub mod counting_alloc;
-pub mod faults;
-pub mod held;
 pub mod latency;
 pub mod odrive_system;
 pub mod qp_oracle;

@@ -15,6 +15,10 @@ use iceoryx2::prelude::*;
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{ActuatorFeedback, DaemonStatus, Message, MocapPose, PlantState, TorqueCommand};
 use ipc_types::services::{self, Ipc, NAMESPACE_ENV, PAIRING_ENV};
+use system_sim::bounds::Bounds;
+use system_sim::check;
+use system_sim::config::SimConfig;
+use system_sim::recorded::{self, Messages};
 
 /// One system test at a time, across the test binary.
 pub fn serial() -> MutexGuard<'static, ()> {
@@ -238,8 +242,8 @@ impl Harness {
         assert!(self.driven_within(after, min_speed), "the robot was never driven");
     }
 
-    /// [`Harness::wait_until_driving`], false if the robot was not driven within 10 s after
-    /// `after` (a machine standing still most of the time can keep the daemon from tracking).
+    /// [`Harness::wait_until_driving`], false if the robot was not driven within 60 s after
+    /// `after` (long enough that no pause of the machine decides it).
     #[must_use]
     pub fn driven_within(&self, after: Duration, min_speed: f64) -> bool {
         let ipc = Ipc::in_namespace("test-driving", &self.namespace).unwrap();
@@ -260,7 +264,7 @@ impl Harness {
             if start.elapsed() >= after && fresh && speed > min_speed {
                 return true;
             }
-            if start.elapsed() >= after + Duration::from_secs(10) {
+            if start.elapsed() >= after + Duration::from_secs(60) {
                 return false;
             }
             std::thread::sleep(Duration::from_millis(1));
@@ -348,15 +352,57 @@ pub struct Recording {
     pub truth: Vec<(u64, PlantState)>,
     pub feedback: Vec<(u64, ActuatorFeedback)>,
     pub status: Vec<(u64, DaemonStatus)>,
-    /// The machine's own stalls over the recording, what a late reaction is measured against.
-    pub stalls: stall_probe::Report,
 }
 
-/// Records every topic from a thread of the test process, with a stall probe beside it.
+impl Recording {
+    /// The messages, as the invariants and the replay take them.
+    pub fn messages(&self) -> Messages {
+        Messages {
+            poses: all(&self.poses),
+            commands: all(&self.commands),
+            feedback: all(&self.feedback),
+            truth: all(&self.truth),
+        }
+    }
+
+    /// Commands in publish order.
+    pub fn commands(&self) -> Vec<TorqueCommand> {
+        let mut v: Vec<TorqueCommand> = self.commands.iter().map(|(_, c)| *c).collect();
+        v.sort_by_key(|c| c.publish_time_ns);
+        v
+    }
+
+    /// Every invariant that holds whatever the machine did (`system_sim::check::stall_proof`) on
+    /// what this run recorded and the daemon's files in `dir`.
+    pub fn assert_invariants(&self, dir: &Path, s: &scenario::Scenario) {
+        assert_invariants_of_lives(self.messages(), &[dir], s);
+    }
+}
+
+/// The messages of a recording's `(receipt, message)` pairs.
+fn all<T: Copy>(v: &[(u64, T)]) -> Vec<T> {
+    v.iter().map(|(_, m)| *m).collect()
+}
+
+/// [`Recording::assert_invariants`] on messages from anywhere (a run's `run.mcap`).
+pub fn assert_invariants(messages: Messages, dir: &Path, s: &scenario::Scenario) {
+    assert_invariants_of_lives(messages, &[dir], s);
+}
+
+/// [`assert_invariants`] on a run whose daemon ran several times, each life with its own run
+/// directory.
+pub fn assert_invariants_of_lives(messages: Messages, daemon_dirs: &[&Path], s: &scenario::Scenario) {
+    let trace = recorded::trace(messages, daemon_dirs).expect("the run's trace");
+    let b = Bounds::of(s, &SimConfig::default());
+    let v = check::stall_proof(s, &b, &trace);
+    let shown: Vec<String> = v.iter().take(10).map(|v| v.to_string()).collect();
+    assert!(v.is_empty(), "{} invariants broken, the first: {shown:#?}", v.len());
+}
+
+/// Records every topic from a thread of the test process.
 pub struct Recorder {
     stop: Arc<AtomicBool>,
     handle: JoinHandle<Recording>,
-    probe: stall_probe::Probe,
 }
 
 impl Recorder {
@@ -365,11 +411,6 @@ impl Recorder {
         let flag = stop.clone();
         let namespace = namespace.to_string();
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        // At the top real-time priority where permitted, as the supervisor runs it.
-        let priority =
-            scenario::Realtime::default().for_process(scenario::RtProcess::StallProbe).fifo_priority;
-        let probe =
-            stall_probe::Probe::start(stall_probe::Config { fifo_priority: priority, ..Default::default() });
         let handle = std::thread::spawn(move || {
             let ipc = Ipc::in_namespace("test-recorder", &namespace).unwrap();
             // Deep buffers: this thread runs below every real-time process, and a pause of it
@@ -386,7 +427,6 @@ impl Recorder {
                 truth: Vec::new(),
                 feedback: Vec::new(),
                 status: Vec::new(),
-                stalls: stall_probe::Report::default(),
             };
             // Until stopped, and one pass after: what was published before the stop is kept.
             let mut last_pass = false;
@@ -416,14 +456,22 @@ impl Recorder {
             rec
         });
         ready_rx.recv().expect("the recorder did not start");
-        Self { stop, handle, probe }
+        Self { stop, handle }
     }
 
     pub fn finish(self) -> Recording {
         self.stop.store(true, Ordering::Relaxed);
-        let mut rec = self.handle.join().expect("the recorder panicked");
-        rec.stalls = self.probe.finish();
-        rec
+        self.handle.join().expect("the recorder panicked")
+    }
+}
+
+/// Waits until `done` holds, polling: what a pause of the machine can delay but not prevent.
+/// Fails after a minute, far beyond any pause.
+pub fn eventually(what: &str, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < Duration::from_secs(60), "never: {what}");
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 

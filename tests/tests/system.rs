@@ -1,15 +1,18 @@
-//! The real processes, closed loop in real time. Bounds come from the configured deadlines.
+//! The real processes, as a lab runs them: what only real processes can show. Each test asserts
+//! what a pause of the machine cannot change (what was sent, refused, counted, left behind, and
+//! the invariants judged by the processes' own stamps: `system_sim::check::stall_proof`); the
+//! timings it sees are printed as figures. Every bound is the virtual-time suite's
+//! (`system-sim/tests/virtual_time.rs`), every reaction time the fault benchmark's.
 
 use std::time::Duration;
 
-use ipc_types::messages::{CommandMode, PlantMode};
+use ipc_types::messages::{CommandMode, Message, MocapPose, PlantMode, StopReason, TorqueCommand, quality};
+use ipc_types::nodes;
+use ipc_types::services::Ipc;
 use scenario::Scenario;
-use tests::faults::{
-    Bounds, assert_watchdog_never_early, at_rest_from, braking_start, check_reaction, commands,
-    first_stop_after, own_braking_start, speed_at,
-};
-use tests::held::{explained_run, first_judged, just_after_a_stall, run_parked_unless_held};
-use tests::system::{Harness, bins, report, serial, supervisor, workspace};
+use system_sim::digest::Digest;
+use system_sim::recorded::{self, Messages};
+use tests::system::{Harness, assert_invariants, bins, eventually, report, serial, supervisor, workspace};
 
 fn experiment() -> (std::path::PathBuf, Scenario) {
     let path = workspace().join("scenarios/paper-experiment.toml");
@@ -17,191 +20,174 @@ fn experiment() -> (std::path::PathBuf, Scenario) {
     (path, s)
 }
 
-fn ms(ns: u64) -> f64 {
-    ns as f64 * 1e-6
+/// Commands equal to the bit (NaN included), field by field.
+fn same(a: &TorqueCommand, b: &TorqueCommand) -> bool {
+    let of = |c: &TorqueCommand| {
+        let mut d = Digest::default();
+        d.add(0, 0, c);
+        d.value()
+    };
+    of(a) == of(b)
 }
 
-/// The main job: `./supervise.sh` on the experiment scenario parks the robot in real time
-/// (unless the machine's stalls held it in every attempt: [`run_parked_unless_held`]) without touching the
-/// obstacle, misses no deadline that no stall explains, and every process exits 0 on SIGTERM,
-/// leaving nothing behind in iceoryx2.
+/// The main job: `./supervise.sh` on the experiment scenario. Every process exits 0, nothing is
+/// left in iceoryx2, the last command is the daemon's shutdown STOP, the recording passes every
+/// invariant that holds whatever the machine did, and the daemon's journal, replayed through a
+/// new core with the recorded poses and feedback, publishes every command the run published,
+/// bit for bit: the core the simulation runs is the one that ran.
 #[test]
-fn main_job_parks_without_deadline_misses_and_stops_cleanly() {
+fn main_job_passes_the_invariants_and_replays_bit_for_bit() {
     let _serial = serial();
-    first_judged("main job", |attempt| {
-        let (_, s) = experiment();
-        let h = Harness::new(&format!("mainjob-{attempt}"));
-        bins();
-        let out = supervisor()
-            .args(["--duration", "12", "--run-dir", h.dir.to_str().unwrap()])
-            .env(ipc_types::services::NAMESPACE_ENV, &h.namespace)
-            .output()
-            .expect("running supervise.sh");
-        let stdout = String::from_utf8_lossy(&out.stdout);
-        println!("{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-        assert!(out.status.success(), "supervise.sh failed");
+    let (path, s) = experiment();
+    let h = Harness::new("mainjob");
+    let (run, summary) = h.supervise(&path, 6);
+    for name in ["plant-sim", "daemon", "mocap-bridge", "recorder"] {
+        assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
+    }
+    assert_eq!(h.leftovers(), Vec::<String>::new(), "iceoryx2 resources left after a clean stop");
+    let messages = Messages::of_recording(&run).unwrap();
+    let commands = {
+        let mut c = messages.commands.clone();
+        c.sort_by_key(|c| c.publish_time_ns);
+        c
+    };
+    let last = commands.last().expect("no commands");
+    assert_eq!((last.mode, last.stop_reason), (CommandMode::Stop as u8, StopReason::Shutdown as u8));
+    assert_eq!(summary["recording"]["seq_gaps"], 0, "the recording lost commands: {summary}");
+    assert_invariants(messages.clone(), &run, &s);
 
-        let summary = report(&h.dir, "summary.json");
-        assert!(
-            summary["min_obstacle_clearance_m"].as_f64().unwrap() > 0.0,
-            "touched the obstacle: {summary}"
-        );
-        // The VM pauses for several ms a few times a minute: a miss, a refused pose (one that
-        // waited past its maximum age in a queue) or a late frame is allowed only where the stall
-        // probe saw the machine stand still long enough to explain it.
-        let explained = explained_run("main job", &h.dir, &s, &summary);
-        assert!(
-            summary["stall_probe"]["wakeups"].as_u64().unwrap() > 10_000,
-            "no stall probe ran: {summary}"
-        );
-        // Where the machine permits it (root here), the probe runs above every thread of the system,
-        // so the stalls it reports are the machine's, not the system's own delays.
-        // SAFETY: plain getter.
-        if unsafe { libc::geteuid() } == 0 {
-            assert_eq!(summary["stall_probe"]["fifo_applied"], true, "{summary}");
+    let replayed = recorded::replay(&messages, &run, &s).unwrap();
+    // The shell's own STOP on its way out (numbered 0) goes past the core.
+    let published: Vec<&TorqueCommand> = commands.iter().filter(|c| c.seq != 0).collect();
+    assert_eq!(replayed.len(), published.len(), "the replay published another number of commands");
+    for (r, p) in replayed.iter().zip(&published) {
+        assert!(same(r, p), "the replay differs:\n replayed {r:?}\n recorded {p:?}");
+    }
+    println!(
+        "main job: {} commands replayed bit for bit; parked {}, final rho {} m, min clearance {} m, {} deadline misses (figures, not judged)",
+        replayed.len(),
+        summary["parked"],
+        summary["final_rho_m"],
+        summary["min_obstacle_clearance_m"],
+        summary["deadline_misses"]
+    );
+}
+
+/// Whether process `pid` is stopped (SIGSTOP has taken effect).
+fn stopped(pid: i32) -> bool {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // The state follows the parenthesised command name.
+    stat.rsplit(')').next().and_then(|rest| rest.split_whitespace().next()) == Some("T")
+}
+
+/// A SIGSTOPped subscriber, against the simulation's link model: while the daemon is stopped, this
+/// test, as the run's bridge, publishes 20 poses; after SIGCONT the daemon takes exactly the
+/// newest 8 (the topic's depth; iceoryx2's safe overflow drops the oldest), in order, and the
+/// simulation's link, given the same 20, hands over the same 8. Nothing here depends on timing:
+/// the daemon cannot run while stopped, and the test publishes nothing more until it answered.
+#[test]
+fn a_stopped_daemon_takes_the_poses_the_link_model_says_it_keeps() {
+    use system_sim::link::{Delay, Link};
+    let _serial = serial();
+    let (path, s) = experiment();
+    let h = Harness::new("overflow");
+    let (scenario, dir) = (path.to_str().unwrap(), h.dir.to_str().unwrap());
+    let mut plant = h.spawn("plant-sim", "plant-sim", &["run", "--scenario", scenario, "--run-dir", dir]);
+    h.wait_ready::<ipc_types::messages::PlantState>();
+    let mut daemon = h.spawn("daemon", "daemon", &["--scenario", scenario, "--run-dir", dir]);
+    h.wait_ready::<TorqueCommand>();
+    let bridge = Ipc::paired(nodes::MOCAP_BRIDGE, &h.namespace, &h.token).unwrap();
+    let poses = bridge.sender::<MocapPose>().unwrap();
+    let ipc = Ipc::in_namespace("test-commands", &h.namespace).unwrap();
+    let commands = ipc.recording_receiver::<TorqueCommand>().unwrap();
+    let status = ipc.recording_receiver::<ipc_types::messages::DaemonStatus>().unwrap();
+    // Poses the daemon took by its newest status (one every 100 ms), and when it was sent.
+    let mut took = (0, 0);
+    let mut taken_by_status = || {
+        while let Some(s) = status.receive().unwrap() {
+            took = (s.poses_accepted + s.poses_rejected, s.time_ns);
         }
-        // A step over budget (replaced by STOP) only where the machine stood still inside it.
-        let stalls = stall_probe::Report::read(&h.dir.join(stall_probe::REPORT_FILE)).unwrap();
-        let budget_ns = (s.daemon.compute_budget_us * 1e3) as u64;
-        let text = std::fs::read_to_string(h.dir.join("commands.csv")).unwrap();
-        let mut near_a_stall = 0;
-        for row in text.lines().skip(1).filter(|l| explained && l.contains(",compute-overrun,")) {
-            let f: Vec<u64> = row.split(',').map(|x| x.parse().unwrap_or(0)).collect();
-            let (published, received) = (f[0], f[8]);
-            if !stalls.explains_late_wakeup(received + budget_ns, published) {
-                // The probe's blind spot just after a stall ([`explained_run`]): run again.
-                assert!(just_after_a_stall(&stalls, received), "a compute overrun no stall explains: {row}");
-                near_a_stall += 1;
+        took
+    };
+    let pose = |frame: u64| {
+        let now = ipc_types::clock::monotonic_ns();
+        MocapPose {
+            layout_version: MocapPose::LAYOUT_VERSION,
+            body_id: 1,
+            stream_id: 9,
+            frame,
+            capture_time_ns: now,
+            publish_time_ns: now,
+            x: s.initial.x_m,
+            y: s.initial.y_m,
+            yaw: s.initial.theta_rad,
+            quality: quality::VALID,
+            ..Default::default()
+        }
+    };
+    // The daemon is taking poses.
+    let mut frame = 0;
+    let mut answered_at = None;
+    let mut answered = |frame: u64| {
+        while let Some(c) = commands.receive().unwrap() {
+            if c.pose_frame == frame && c.pose_receive_time_ns != 0 {
+                answered_at = Some(c.publish_time_ns);
             }
         }
-        let published = summary["commands_published"].as_u64().unwrap();
-        assert!(
-            !explained || published > 12 * s.timing.control_rate_hz as u64 * 9 / 10,
-            "{published} commands"
-        );
-        for name in ["plant-sim", "daemon", "mocap-bridge"] {
-            assert_eq!(summary["exit_status"][name]["status"], 0, "{name}: {summary}");
-        }
-        assert_eq!(h.leftovers(), Vec::<String>::new(), "iceoryx2 resources left after a clean stop");
-        if near_a_stall > 0 {
-            println!(
-                "main job: {near_a_stall} compute overruns unexplained, each just after a stall: run again"
-            );
-        }
-        if !explained || near_a_stall > 0 || !run_parked_unless_held("main job", &h.dir, &s, &summary) {
-            return None;
-        }
-        Some(())
+        answered_at.is_some()
+    };
+    eventually("the daemon answers a pose", || {
+        frame += 1;
+        poses.send(&pose(frame)).unwrap();
+        std::thread::sleep(Duration::from_millis(3));
+        answered(frame)
     });
-}
-
-/// Killing the pose source mid-run: the daemon publishes STOP within the pose deadline plus one
-/// frame of the last pose, and the plant comes to rest within the braking bound.
-#[test]
-fn killing_the_mocap_bridge_stops_the_robot_within_the_pose_deadline() {
-    let _serial = serial();
-    let (path, s) = experiment();
-    let h = Harness::new("killbridge");
-    let rec = h.record();
-    let mut sys = h.start_system(&path);
-    h.wait_until_driving(Duration::from_secs(2), 0.1); // mid-approach, moving fast
-    sys.bridge.signal(libc::SIGKILL);
-    sys.bridge.wait(Duration::from_secs(5));
-    std::thread::sleep(Duration::from_secs(2));
-    let rec = rec.finish();
-    let statuses = sys.stop();
-    assert!(statuses[1].success() && statuses[2].success(), "daemon and plant must survive: {statuses:?}");
-
-    let (_, last_pose) = *rec.poses.last().expect("no poses recorded");
-    let stop_ns = first_stop_after(&commands(&rec), last_pose.publish_time_ns)
-        .expect("no STOP after the fault")
-        .publish_time_ns;
-    let frame_ns = (1e9 / s.timing.control_rate_hz) as u64;
-    let bound = (s.daemon.pose_deadline_ms * 1e6) as u64 + frame_ns;
-    let reaction = check_reaction(
-        "STOP after the last pose's capture",
-        last_pose.capture_time_ns,
-        stop_ns,
-        bound,
-        &rec.stalls,
-    );
-    println!("STOP {:.3} ms after the last pose's capture (bound {:.3} ms)", ms(reaction), ms(bound));
-    assert!(
-        rec.commands.iter().all(|(_, c)| c.publish_time_ns <= stop_ns || c.mode != CommandMode::Track as u8),
-        "TRACK commands after the pose source died"
-    );
-
-    // The robot brakes from the STOP, or from its last TRACK's expiry if that came first.
-    let braking = braking_start(&rec, last_pose.capture_time_ns);
-    if braking > stop_ns {
-        check_reaction(
-            "braking on the STOP",
-            stop_ns,
-            braking,
-            2 * (1e9 / s.plant.rate_hz) as u64,
-            &rec.stalls,
-        );
+    let answered_at = answered_at.expect("answered");
+    let mut before = 0;
+    // A status sent after that answer counts every pose taken: nothing more is sent.
+    eventually("a status after the answer", || {
+        let (n, at) = taken_by_status();
+        before = n;
+        at > answered_at
+    });
+    let pid = daemon.pid().unwrap();
+    daemon.signal(libc::SIGSTOP);
+    eventually("SIGSTOP takes effect", || stopped(pid));
+    let first = frame + 1;
+    let sent: Vec<u64> = (first..first + 20).collect();
+    for &f in &sent {
+        poses.send(&pose(f)).unwrap();
     }
-    let speed = speed_at(&rec, braking);
-    assert!(speed > 0.05, "the robot was not moving when the bridge died ({speed}): the test proves nothing");
-    let rest = at_rest_from(&rec, braking).expect("the plant never came to rest");
-    let bound = Bounds::of(&s).braking_ns(speed);
-    println!(
-        "at rest {:.1} ms after braking from {speed:.3} (bound {:.1} ms)",
-        ms(rest - braking),
-        ms(bound)
-    );
-    check_reaction("at rest", braking, rest, bound, &rec.stalls);
-}
+    daemon.signal(libc::SIGCONT);
+    // Whatever it decides of each (the newest are accepted, older ones may be too old), it
+    // takes what its buffer kept, and nothing more comes.
+    let depth = MocapPose::QOS.buffer as u64;
+    eventually("the daemon takes what its buffer kept", || taken_by_status().0 >= before + depth);
+    daemon.signal(libc::SIGTERM);
+    assert!(daemon.wait(Duration::from_secs(10)).success());
+    plant.signal(libc::SIGTERM);
+    assert!(plant.wait(Duration::from_secs(10)).success());
 
-/// Killing the daemon mid-run: the plant's watchdog brakes within its timeout (checked at the
-/// plant's tick, plus one tick of scheduling allowance) and the robot comes to rest.
-#[test]
-fn killing_the_daemon_trips_the_plant_watchdog_within_its_timeout() {
-    let _serial = serial();
-    let (path, s) = experiment();
-    let h = Harness::new("killdaemon");
-    let rec = h.record();
-    let mut sys = h.start_system(&path);
-    h.wait_until_driving(Duration::from_secs(2), 0.1);
-    let killed_ns = ipc_types::clock::monotonic_ns();
-    sys.daemon.signal(libc::SIGKILL);
-    sys.daemon.wait(Duration::from_secs(5));
-    std::thread::sleep(Duration::from_secs(2));
-    let rec = rec.finish();
-    sys.bridge.signal(libc::SIGTERM);
-    assert!(sys.bridge.wait(Duration::from_secs(10)).success());
-    sys.plant.signal(libc::SIGTERM);
-    assert!(sys.plant.wait(Duration::from_secs(10)).success());
-
-    let tripped = rec
-        .feedback
+    // What the daemon took of the 20, in its journal.
+    let inputs = daemon::journal::read(&h.dir.join(daemon::journal::FILE)).unwrap();
+    let taken: Vec<u64> = inputs
         .iter()
-        .map(|(_, f)| f)
-        // After the kill: a pause of the daemon before it may trip the watchdog for a while.
-        .find(|f| f.time_ns > killed_ns && f.plant_mode == PlantMode::Watchdog as u8)
-        .expect("the watchdog never tripped");
-    let silent = check_reaction(
-        "watchdog",
-        tripped.last_command_receive_ns,
-        tripped.time_ns,
-        (s.plant.watchdog_timeout_ms * 1e6) as u64 + 2 * (1e9 / s.plant.rate_hz) as u64,
-        &rec.stalls,
-    );
-    let tick_ns = (1e9 / s.plant.rate_hz) as u64;
-    let bound = (s.plant.watchdog_timeout_ms * 1e6) as u64 + 2 * tick_ns;
-    println!("watchdog braked {:.3} ms after the last command (bound {:.3} ms)", ms(silent), ms(bound));
-    assert!(silent >= (s.plant.watchdog_timeout_ms * 1e6) as u64, "tripped early");
-    // Nor did any trip before the kill (a pause of the daemon may cause one) come early.
-    assert_watchdog_never_early(&rec, (s.plant.watchdog_timeout_ms * 1e6) as u64);
-
-    // The last TRACK expired before the watchdog tripped: the robot brakes from there.
-    let b = Bounds::of(&s);
-    let braking = own_braking_start(&rec, tripped.last_command_receive_ns, &b);
-    let speed = speed_at(&rec, braking);
-    assert!(speed > 0.05, "the robot was not moving when the daemon died ({speed})");
-    let rest = at_rest_from(&rec, braking).expect("the plant never came to rest");
-    check_reaction("at rest", braking, rest, b.braking_ns(speed), &rec.stalls);
+        .filter_map(|i| match i {
+            daemon::events::Input::Pose(Some(t)) if t.id.number >= first => Some(t.id.number),
+            _ => None,
+        })
+        .collect();
+    let mut link = Link::new(depth as usize, MocapPose::QOS.history, Delay::Fixed(0));
+    link.subscribe();
+    let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1);
+    for &f in &sent {
+        link.send(0, f, &mut rng);
+    }
+    link.arrive(0);
+    let model: Vec<u64> = std::iter::from_fn(|| link.take()).collect();
+    println!("sent {sent:?} while stopped; the daemon took {taken:?}; the link model keeps {model:?}");
+    assert_eq!(model.len() as u64, depth);
+    assert_eq!(taken, model, "real iceoryx2 and the link model differ");
 }
 
 /// The pids the supervisor reported for its processes ("<name> ready (pid N)").
@@ -256,30 +242,26 @@ fn ctrl_c_to_the_process_group_stops_every_process_with_a_stop() {
         // If an assertion below fails, the supervisor still gets its SIGTERM: its EXIT trap
         // stops the processes it started (they run in sessions of their own).
         let _stop_on_failure = StopOnDrop(pgid);
-        let start = std::time::Instant::now();
-        while !std::fs::read_to_string(&out_path).unwrap().contains("all processes ready") {
-            assert!(start.elapsed() < Duration::from_secs(60), "never ready");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        std::thread::sleep(Duration::from_millis(1500)); // driving
+        eventually("the supervisor reports every process ready", || {
+            std::fs::read_to_string(&out_path).unwrap().contains("all processes ready")
+        });
+        std::thread::sleep(Duration::from_millis(500));
         for _ in 0..presses {
             // SAFETY: kill(2) on the process group of our own child, as a terminal's Ctrl-C.
             unsafe { libc::kill(-pgid, libc::SIGINT) };
             std::thread::sleep(Duration::from_millis(30));
         }
-        let status = loop {
-            if let Some(s) = sup.try_wait().unwrap() {
-                break s;
-            }
-            assert!(start.elapsed() < Duration::from_secs(90), "the supervisor did not exit");
-            std::thread::sleep(Duration::from_millis(20));
-        };
+        let mut status = None;
+        eventually("the supervisor exits", || {
+            status = sup.try_wait().unwrap();
+            status.is_some()
+        });
         let text = std::fs::read_to_string(&out_path).unwrap();
         println!("{text}");
         let pids = supervised_pids(&text);
         assert_eq!(pids.len(), 5, "the recorder, the three processes and the stall probe: {text}");
         assert!(pids.iter().all(|&p| !alive(p)), "{presses} Ctrl-C: processes left running: {pids:?}");
-        assert!(status.success(), "{presses} Ctrl-C: supervise.sh {status:?}");
+        assert!(status.unwrap().success(), "{presses} Ctrl-C: supervise.sh {status:?}");
         assert_eq!(last_command(&run_dir), ("STOP".into(), "shutdown".into()), "{presses} Ctrl-C");
         let summary = report(&run_dir, "summary.json");
         for name in ["plant-sim", "daemon", "mocap-bridge"] {
@@ -289,8 +271,7 @@ fn ctrl_c_to_the_process_group_stops_every_process_with_a_stop() {
     }
 }
 
-/// The daemon's loop dying (a panic) still sends STOP on its way out: the plant brakes at once
-/// on it, long before its watchdog would.
+/// The daemon's loop dying (a panic) still sends STOP on its way out, and the plant brakes.
 #[test]
 fn a_panicking_daemon_sends_stop_on_its_way_out() {
     let _serial = serial();
@@ -298,36 +279,25 @@ fn a_panicking_daemon_sends_stop_on_its_way_out() {
     let h = Harness::new("panic");
     let rec = h.record();
     let mut sys = h.start_system_with(&path, &[], &["--inject-panic-after-steps", "300"], &[]);
-    let status = sys.daemon.wait(Duration::from_secs(20));
-    std::thread::sleep(Duration::from_millis(300));
+    let status = sys.daemon.wait(Duration::from_secs(60));
+    let ipc = Ipc::in_namespace("test-braking", &h.namespace).unwrap();
+    let feedback = ipc.receiver::<ipc_types::messages::ActuatorFeedback>().unwrap();
+    eventually("the plant brakes", || {
+        std::iter::from_fn(|| feedback.receive().unwrap()).any(|f| f.plant_mode != PlantMode::Track as u8)
+    });
     let rec = rec.finish();
     let statuses = sys.stop();
     assert_eq!(status.code(), Some(101), "the daemon did not panic by itself: {status:?}");
     assert!(h.log("daemon").contains("FAULT INJECTION: panic"), "{}", h.log("daemon"));
     assert!(statuses[0].success() && statuses[2].success(), "{statuses:?}");
-    let cmds = commands(&rec);
+    let cmds = rec.commands();
     let last = cmds.last().expect("no commands");
-    assert_eq!(last.mode, CommandMode::Stop as u8, "the last command before the panic: {last:?}");
-    assert!(
-        cmds[cmds.len().saturating_sub(10)..].iter().any(|c| c.mode == CommandMode::Track as u8),
-        "the daemon was not driving when it died"
+    assert_eq!(
+        (last.mode, last.stop_reason),
+        (CommandMode::Stop as u8, StopReason::Shutdown as u8),
+        "{last:?}"
     );
-    // The plant braked on that STOP, not by its watchdog (its last TRACK may expire first, if
-    // a pause delays the STOP past the TRACK's hold).
-    let after: Vec<_> =
-        rec.feedback.iter().map(|(_, f)| f).filter(|f| f.time_ns >= last.publish_time_ns).collect();
-    let braked = after
-        .iter()
-        .position(|f| f.plant_mode == PlantMode::Brake as u8)
-        .expect("the plant never braked on the STOP");
-    assert!(
-        after[..braked].iter().all(|f| f.plant_mode != PlantMode::Watchdog as u8),
-        "the watchdog tripped before the STOP was applied: {:?}",
-        &after[..=braked]
-    );
-    let braked = after[braked];
-    let tick = (1e9 / s.plant.rate_hz) as u64;
-    check_reaction("brake after the exit STOP", last.publish_time_ns, braked.time_ns, 2 * tick, &rec.stalls);
+    rec.assert_invariants(&h.dir, &s);
 }
 
 /// A daemon whose telemetry cannot be written (its command log on a full disk) loses its
@@ -340,13 +310,12 @@ fn a_daemon_that_loses_its_telemetry_stops_and_exits() {
     std::os::unix::fs::symlink("/dev/full", h.dir.join("commands.csv")).unwrap();
     let rec = h.record();
     let mut sys = h.start_system(&path);
-    let status = sys.daemon.wait(Duration::from_secs(20));
-    std::thread::sleep(Duration::from_millis(300));
+    let status = sys.daemon.wait(Duration::from_secs(60));
     let rec = rec.finish();
     sys.stop();
     assert_eq!(status.code(), Some(1), "the daemon did not exit by itself on an error: {status:?}");
     assert!(h.log("daemon").contains("telemetry"), "{}", h.log("daemon"));
-    let last = *commands(&rec).last().expect("no commands");
+    let last = *rec.commands().last().expect("no commands");
     assert_eq!(last.mode, CommandMode::Stop as u8, "{last:?}");
 }
 

@@ -219,7 +219,11 @@ pub fn run(
         advance_to!(start_ns + k * tick_ns);
         k += 1;
         summary.ticks += 1;
+        let expired = device.counters.watchdog_expiries;
         device.check_watchdogs(state_ns);
+        for _ in expired..device.counters.watchdog_expiries {
+            tracing::warn!("the ODrive's watchdog disarmed an axis (its host was silent too long)");
+        }
         summary.min_obstacle_clearance_m =
             summary.min_obstacle_clearance_m.min(clearance(&scenario.obstacles, &state));
         truth.send(&crate::dynamics::truth(summary.ticks, state_ns, &state))?;
