@@ -1,6 +1,8 @@
 //! What a command asks of the motors, and whether to obey it: the rules the simulated plant and
 //! the real actuator share, so the daemon cannot tell them apart.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use controller::transform::Torques;
 use ipc_types::messages::{CommandMode, Message, PlantMode, TorqueCommand};
 

@@ -9,6 +9,8 @@
 //! of the controller turns the drive to `Fault`: the feedback says so (the daemon refuses it and
 //! stops), a watchdog-only fault is re-armed, a lost link is reopened, any other fault is latched.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use controller::safe::backup::brake_torques;
 use controller::transform::{Torques, WheelSpeeds, accelerations_from_torques, body_velocity};
 use ipc_types::latency::Latency;

@@ -6,6 +6,8 @@
 //! of commands. It reads no clock and logs nothing: the instants are its caller's, and what it
 //! has to say comes back as [`GateEvent`]s for the caller's shell to log.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use controller::transform::{Torques, WheelSpeeds};
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, PlantMode, TorqueCommand};
 use serde::Serialize;
@@ -236,22 +238,6 @@ impl CommandGate {
             applied_tau_l: applied.left,
             applied_tau_r: applied.right,
             ..Default::default()
-        }
-    }
-}
-
-/// What a shell logs of a gate's events (off the real-time path: its log never blocks).
-pub fn log(e: &GateEvent) {
-    match *e {
-        GateEvent::Accepted { .. } => {}
-        GateEvent::Refused { seq, refusal } => tracing::warn!(?refusal, seq, "command refused"),
-        GateEvent::WatchdogReleased => tracing::warn!("valid commands again: watchdog released"),
-        GateEvent::Expired { valid_until_ns } => tracing::warn!(valid_until_ns, "TRACK expired: braking"),
-        GateEvent::WatchdogTripped { silent_ns } => {
-            tracing::warn!(silent_ms = silent_ns as f64 * 1e-6, "no valid command: watchdog brakes")
-        }
-        GateEvent::Unpaired { refused } => {
-            tracing::warn!(refused, "command from a publisher that is not this run's daemon refused")
         }
     }
 }

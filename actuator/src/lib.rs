@@ -12,6 +12,7 @@
 pub mod command;
 pub mod core;
 pub mod gate;
+pub mod gate_log;
 pub mod hardware;
 pub mod odrive;
 pub mod run;

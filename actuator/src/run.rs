@@ -156,7 +156,7 @@ impl ActuatorIo for Shell {
 
     fn event(&mut self, e: ActuatorEvent<'_>) {
         match e {
-            ActuatorEvent::Gate(g) => crate::gate::log(&g),
+            ActuatorEvent::Gate(g) => crate::gate_log::log(&g),
             ActuatorEvent::Fault(why) => tracing::error!("motor controller fault: {why}: STOP"),
             ActuatorEvent::RearmFailed(e) => tracing::error!("re-arming failed: {e}"),
             ActuatorEvent::StillUnreachable(e) => {

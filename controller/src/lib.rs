@@ -7,6 +7,8 @@
 //! angles, and a hold law below the arrival radius where polar coordinates are singular.
 //! [`Controller::step`] does not allocate.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 pub mod cbf;
 pub mod clf;
 pub mod math;

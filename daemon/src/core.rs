@@ -13,6 +13,8 @@
 //! 5. deadlines again (a STOP the step asked for, or one due meanwhile);
 //! 6. the status snapshot, at its rate.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use ipc_types::messages::{ActuatorFeedback, MocapPose, TorqueCommand};
 use scenario::Scenario;
 

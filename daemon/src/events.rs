@@ -1,6 +1,8 @@
 //! What the daemon's core says: its counters, the events it hands to telemetry, the snapshot of
 //! its state, and the journal of what its shell gave it ([`Input`]).
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use ipc_types::messages::{CommandMode, REJECT_REASONS, RejectReason, StopReason, TorqueCommand};
 
 /// What the daemon counts (published in its status, written to its summary).

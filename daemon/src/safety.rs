@@ -6,6 +6,8 @@
 //! (brake; a fault or no trustworthy data). STOP is entered at once on any fault and left only
 //! after `resume_after_valid_poses` consecutive cycles with a valid pose and fresh feedback.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use ipc_types::messages::{
     ActuatorFeedback, CommandMode, Message, MocapPose, PlantMode, RejectReason, StopReason, TorqueCommand,
     quality,

@@ -1,6 +1,8 @@
 //! Pose validation: a pose is acted on only if it is well-formed, fresh, in order and physically
 //! possible. Every refusal has a reason ([`RejectReason`]).
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use ipc_types::messages::{Message, MocapPose, RejectReason, quality};
 
 use controller::math::wrap_to_pi;

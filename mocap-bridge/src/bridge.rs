@@ -96,3 +96,19 @@ pub fn end_stream(outlet: &mut Outlet, poses: &Sender<MocapPose>) {
 pub fn new_stream_id() -> u64 {
     rand::random()
 }
+
+/// `faults.csv` of a run directory: the frames a fault touched.
+pub fn write_fault_log(path: &std::path::Path, touched: &[crate::faults::Record]) -> std::io::Result<()> {
+    let mut csv = String::from("frame,kind,capture_ns,scheduled_ns,published\n");
+    for r in touched {
+        csv.push_str(&format!(
+            "{},{},{},{},{}\n",
+            r.frame,
+            r.kind.name(),
+            r.capture_ns,
+            r.scheduled_ns,
+            r.published
+        ));
+    }
+    std::fs::write(path, csv)
+}

@@ -3,6 +3,8 @@
 //! real process ([`crate::bridge`]) and the simulation kernel (`system-sim`) call the very same
 //! [`BridgeCore::wake`] with a [`BridgeIo`].
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use ipc_types::messages::{MocapPose, PlantState, quality};
 use scenario::Scenario;
 

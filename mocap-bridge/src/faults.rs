@@ -1,6 +1,8 @@
 //! Fault injection into the pose stream, from the scenario's `[[faults]]` schedule. Without a
 //! schedule every frame passes through untouched.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use ipc_types::messages::{MocapPose, quality};
 use scenario::{Fault, FaultKind};
 
@@ -191,20 +193,4 @@ impl Injector {
             });
         }
     }
-}
-
-/// `faults.csv` of a run directory: the frames a fault touched.
-pub fn write_csv(path: &std::path::Path, touched: &[Record]) -> std::io::Result<()> {
-    let mut csv = String::from("frame,kind,capture_ns,scheduled_ns,published\n");
-    for r in touched {
-        csv.push_str(&format!(
-            "{},{},{},{},{}\n",
-            r.frame,
-            r.kind.name(),
-            r.capture_ns,
-            r.scheduled_ns,
-            r.published
-        ));
-    }
-    std::fs::write(path, csv)
 }

@@ -91,7 +91,7 @@ fn main() -> anyhow::Result<()> {
     if let Some(dir) = &cli.run_dir {
         std::fs::write(dir.join("mocap.json"), serde_json::to_string_pretty(&report)?)?;
         if !fault_log.is_empty() {
-            mocap_bridge::faults::write_csv(&dir.join("faults.csv"), &fault_log)?;
+            mocap_bridge::bridge::write_fault_log(&dir.join("faults.csv"), &fault_log)?;
         }
     }
     Ok(())

@@ -6,6 +6,8 @@
 //! caller waits, not the outlet. Frames leave in the order they came (a later frame waits
 //! behind a delayed one), as they would from one thread that sleeps.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use std::collections::VecDeque;
 
 use ipc_types::messages::{Message, MocapPose, quality};

@@ -3,6 +3,8 @@
 //! on `latency` later. It says when the next frame is due and, woken at some instant, which
 //! frame to take then; its shell does the waiting.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use serde::Serialize;
 
 use ipc_types::latency::{Latency, LatencySummary};

@@ -1,6 +1,8 @@
 //! The simulated source: asked for the pose at a capture instant, it answers from the plant's
 //! ground truth (handed to it by its shell as it arrives) through a motion-capture noise model.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use ipc_types::messages::PlantState;
 use rand::SeedableRng;
 use rand::rngs::StdRng;

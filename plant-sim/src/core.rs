@@ -8,17 +8,69 @@
 //! instants from its start) publishes the true state and the wheel feedback. The scenario's
 //! feedback faults are carried out here, their windows counted from the plant's start.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use controller::safe::backup::brake_torques;
 use controller::transform::{Torques, wheel_speeds};
 use ipc_types::latency::Latency;
 use ipc_types::messages::{ActuatorFeedback, PlantMode, PlantState, TorqueCommand};
 use scenario::{FaultKind, Scenario};
+use serde::Serialize;
 
 use actuator::command::Drive;
 use actuator::gate::{CommandGate, GateEvent, GateParams};
 
 use crate::dynamics::{FinalPose, Plant, State, clearance};
-use crate::realtime::PlantSummary;
+
+/// The run's outcome, written to `plant.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlantSummary {
+    #[serde(flatten)]
+    pub end: FinalPose,
+    /// Least distance of the robot's centre to any obstacle boundary over the run [m]; negative
+    /// means it went inside.
+    pub min_obstacle_clearance_m: f64,
+    pub commands_accepted: u64,
+    pub commands_rejected: u64,
+    /// Commands refused because a publisher other than this run's daemon sent them.
+    pub commands_from_unpaired: u64,
+    pub watchdog_trips: u64,
+    /// TRACK commands that ran out of validity while applied (no newer command in time).
+    pub track_expiries: u64,
+    /// The feedback faults of the schedule, as absolute `CLOCK_MONOTONIC` windows [ns].
+    pub feedback_fault_windows_ns: Vec<(u64, u64)>,
+    /// Integrator ticks that started later than one tick period behind schedule.
+    pub late_ticks: u64,
+    /// How late ticks started against their schedule [us]: p50, p99, max.
+    pub tick_lateness_p50_us: f64,
+    pub tick_lateness_p99_us: f64,
+    pub tick_lateness_max_us: f64,
+    /// Integrator ticks, each publishing one true state.
+    pub ticks: u64,
+    /// Feedback messages sent: one per tick but during a `feedback-stop` fault.
+    pub feedback_published: u64,
+}
+
+impl Default for PlantSummary {
+    fn default() -> Self {
+        Self {
+            end: FinalPose::default(),
+            min_obstacle_clearance_m: f64::INFINITY,
+            commands_accepted: 0,
+            commands_rejected: 0,
+            commands_from_unpaired: 0,
+            watchdog_trips: 0,
+            track_expiries: 0,
+            feedback_fault_windows_ns: Vec::new(),
+            late_ticks: 0,
+            tick_lateness_p50_us: 0.0,
+            tick_lateness_p99_us: 0.0,
+            tick_lateness_max_us: 0.0,
+            ticks: 0,
+            feedback_published: 0,
+        }
+    }
+}
 
 /// What the core asks of its shell.
 pub trait PlantIo {

@@ -1,6 +1,8 @@
 //! The robot: kinematics eq:6 and kinetics eq:kinetics driven by wheel torques, integrated with
 //! RK4, and the actuator between the command and the wheels.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 pub use controller::model::State;
 use controller::model::rk4;
 use controller::transform::{Torques, accelerations_from_torques, wheel_speeds};

@@ -57,7 +57,7 @@ pub fn write(
     json("mocap.json", mocap.clone())?;
     let touched: Vec<_> = trace.bridge_runs.iter().flat_map(|r| r.touched.iter().copied()).collect();
     if !touched.is_empty() {
-        mocap_bridge::faults::write_csv(&dir.join("faults.csv"), &touched)?;
+        mocap_bridge::bridge::write_fault_log(&dir.join("faults.csv"), &touched)?;
     }
     let clearance = check::clearance(scenario, trace);
     let final_rho = plant["final_rho_m"].as_f64();

@@ -7,7 +7,7 @@ use daemon::events::{Snapshot, Telemetry};
 use ipc_types::messages::{ActuatorFeedback, MocapPose, PlantState, TorqueCommand};
 use mocap_bridge::core::BridgeSummary;
 use mocap_bridge::faults::Record;
-use plant_sim::realtime::PlantSummary;
+use plant_sim::core::PlantSummary;
 
 use crate::digest::Digest;
 use crate::schedule::Process;

@@ -100,3 +100,90 @@ fn ten_thousand_random_schedules_break_no_invariant() {
         failures.len()
     );
 }
+
+/// The core modules: the processes' logic the simulation runs (and the controller they call).
+const CORES: &[&str] = &[
+    "daemon/src/core.rs",
+    "daemon/src/safety.rs",
+    "daemon/src/validation.rs",
+    "daemon/src/events.rs",
+    "plant-sim/src/core.rs",
+    "plant-sim/src/dynamics.rs",
+    "actuator/src/core.rs",
+    "actuator/src/gate.rs",
+    "actuator/src/command.rs",
+    "mocap-bridge/src/core.rs",
+    "mocap-bridge/src/pacing.rs",
+    "mocap-bridge/src/outlet.rs",
+    "mocap-bridge/src/faults.rs",
+    "mocap-bridge/src/source.rs",
+    "controller/src",
+];
+
+/// What no core may name: a clock, a sleep, a thread, the operating system's randomness, a map
+/// whose iteration order is random, a log, the file system, the network, the environment.
+const FORBIDDEN: &[&str] = &[
+    "monotonic_ns",
+    "realtime_ns",
+    "Instant",
+    "SystemTime",
+    "sleep",
+    "std::thread",
+    "rand::random",
+    "rand::rng()",
+    "thread_rng",
+    "OsRng",
+    "from_entropy",
+    "HashMap",
+    "HashSet",
+    "tracing",
+    "println!",
+    "eprintln!",
+    "std::fs",
+    "std::net",
+    "std::io",
+    "std::env",
+    "libc",
+];
+
+/// The cores read no clock but the one they are given, sleep never, draw no randomness of the
+/// operating system, iterate no randomly ordered map and log nothing: what a simulation needs of
+/// them to be exact and deterministic. (Clippy's `disallowed_methods` and `disallowed_types`,
+/// configured in `clippy.toml` and denied in each core module, tell a developer the same; this
+/// check runs with the tests.) Code under `#[cfg(test)]` and comments are not the core's.
+#[test]
+fn no_core_reads_a_clock_sleeps_draws_os_randomness_or_logs() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut files = Vec::new();
+    for c in CORES {
+        let path = root.join(c);
+        if path.is_dir() {
+            let mut stack = vec![path];
+            while let Some(dir) = stack.pop() {
+                for e in std::fs::read_dir(&dir).unwrap() {
+                    let p = e.unwrap().path();
+                    if p.is_dir() {
+                        stack.push(p);
+                    } else if p.extension().is_some_and(|x| x == "rs") {
+                        files.push(p);
+                    }
+                }
+            }
+        } else {
+            files.push(path);
+        }
+    }
+    let mut found = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        let code = text.split("#[cfg(test)]").next().unwrap();
+        for (n, line) in code.lines().enumerate() {
+            let line = line.split("//").next().unwrap();
+            for word in FORBIDDEN.iter().filter(|w| line.contains(*w)) {
+                found.push(format!("{}:{}: `{word}`: {}", f.display(), n + 1, line.trim()));
+            }
+        }
+    }
+    assert!(files.len() > CORES.len(), "the core files were not found");
+    assert!(found.is_empty(), "a core names what it must not:\n{}", found.join("\n"));
+}

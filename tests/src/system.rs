@@ -31,13 +31,22 @@ pub fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ is inside the workspace").to_path_buf()
 }
 
-/// The release binaries, built once per test run (`cargo test` builds only test targets).
+/// The default scenario (the paper's experiment): its path and what it says.
+pub fn experiment() -> (PathBuf, scenario::Scenario) {
+    let path = workspace().join("scenarios/paper-experiment.toml");
+    let s = scenario::Scenario::load(&path).expect("the default scenario loads");
+    (path, s)
+}
+
+/// The release binaries, built once per test run (`cargo test` builds only test targets). With
+/// `--tests`, so the dev-dependencies' features are the ones `cargo test` built with: without
+/// it the whole workspace builds a second time (criterion's features change half the graph).
 pub fn bins() -> &'static Path {
     static BINS: OnceLock<PathBuf> = OnceLock::new();
     BINS.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            .args(["build", "--release", "--workspace", "--bins", "--quiet"])
+            .args(["build", "--release", "--workspace", "--bins", "--tests", "--quiet"])
             .current_dir(workspace())
             .status()
             .expect("running cargo build");

@@ -1,7 +1,6 @@
 //! `robot-tool`: small commands around the running system.
 
 mod echo;
-mod fault_table;
 mod nodes;
 mod summary;
 
@@ -46,15 +45,6 @@ enum Command {
     Policies {
         #[arg(long)]
         scenario: PathBuf,
-    },
-    /// Renders the fault suite's result rows into the table of a document (between its
-    /// `<!-- fault-table:begin -->` and `<!-- fault-table:end -->` lines).
-    FaultTable {
-        /// The rows the suite wrote (`target/fault-results`).
-        #[arg(long, default_value = "target/fault-results")]
-        rows: PathBuf,
-        #[arg(long, default_value = "docs/faults.md")]
-        doc: PathBuf,
     },
     /// Writes one CSV per channel of a recording (`run.mcap`), for spreadsheets and pandas.
     Export {
@@ -123,7 +113,6 @@ fn main() -> anyhow::Result<()> {
             println!("recorder optional");
             Ok(())
         }
-        Command::FaultTable { rows, doc } => fault_table::run(&rows, &doc),
         Command::Export { mcap, out_dir } => {
             let recording = recording::read::Recording::open(&mcap)?;
             if let Some(why) = &recording.truncated {

@@ -10,14 +10,9 @@ use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::{CommandMode, PlantMode, StopReason, TorqueCommand, quality};
 use scenario::Scenario;
 use system_sim::check::is_acting;
-use tests::system::{Harness, Proc, Recorder, System, bins, eventually, serial, workspace};
+use tests::system::{Harness, Proc, Recorder, System, bins, eventually, experiment, serial};
 
 const PAUSE: Duration = Duration::from_millis(300);
-
-fn experiment() -> (std::path::PathBuf, Scenario) {
-    let path = workspace().join("scenarios/paper-experiment.toml");
-    (path.clone(), Scenario::load(&path).unwrap())
-}
 
 /// A run with its recorder, the robot driven before anything happens to it.
 struct Run {

@@ -9,16 +9,9 @@ use std::time::Duration;
 use ipc_types::messages::{CommandMode, Message, MocapPose, PlantMode, StopReason, TorqueCommand, quality};
 use ipc_types::nodes;
 use ipc_types::services::Ipc;
-use scenario::Scenario;
 use system_sim::digest::Digest;
 use system_sim::recorded::{self, Messages};
-use tests::system::{Harness, assert_invariants, bins, eventually, report, serial, supervisor, workspace};
-
-fn experiment() -> (std::path::PathBuf, Scenario) {
-    let path = workspace().join("scenarios/paper-experiment.toml");
-    let s = Scenario::load(&path).unwrap();
-    (path, s)
-}
+use tests::system::{Harness, assert_invariants, bins, eventually, experiment, report, serial, supervisor};
 
 /// Commands equal to the bit (NaN included), field by field.
 fn same(a: &TorqueCommand, b: &TorqueCommand) -> bool {
