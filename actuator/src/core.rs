@@ -137,6 +137,11 @@ impl ActuatorCore {
         self.next_cycle_ns.min(expiry)
     }
 
+    /// When the next command is expected, once one came ([`CommandGate::next_expected_command_ns`]).
+    pub fn next_expected_input_ns(&self) -> Option<u64> {
+        self.gate.next_expected_command_ns()
+    }
+
     pub fn gate(&self) -> &CommandGate {
         &self.gate
     }

@@ -68,6 +68,8 @@ pub struct GateParams {
     /// The braking law's torque, within the motors' limit: a wheel the motor clipped alone
     /// would bend the path off the arc the controller verified.
     pub brake_limit_nm: f64,
+    /// The daemon's control period: a command per pose.
+    pub command_period_ns: u64,
 }
 
 impl GateParams {
@@ -80,6 +82,7 @@ impl GateParams {
             },
             watchdog_ns: (p.watchdog_timeout_ms * 1e6) as u64,
             brake_limit_nm: p.brake_torque_nm.min(s.actuator.torque_limit_nm),
+            command_period_ns: (1e9 / s.timing.control_rate_hz).round() as u64,
         }
     }
 }
@@ -116,6 +119,12 @@ impl CommandGate {
 
     pub fn drive(&self) -> Drive {
         self.drive
+    }
+
+    /// When the next command is expected (a control period after the last valid one), once one
+    /// came: a shell may busy-poll around it.
+    pub fn next_expected_command_ns(&self) -> Option<u64> {
+        (self.last_arrival_ns != 0).then(|| self.last_arrival_ns + self.params.command_period_ns)
     }
 
     pub fn counts(&self) -> GateCounts {

@@ -58,6 +58,12 @@ impl BridgeCore {
         self.outlet.next_release_ns().map_or(due, |r| r.min(due))
     }
 
+    /// When it next reads its input, the plant's truth: at its next frame (the truth is sampled
+    /// then, not taken as it comes).
+    pub fn next_expected_input_ns(&self) -> u64 {
+        self.pacer.next_due_ns()
+    }
+
     pub fn outlet(&self) -> &Outlet {
         &self.outlet
     }

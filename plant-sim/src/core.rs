@@ -163,6 +163,11 @@ impl PlantCore {
         self.start_ns + self.k * self.tick_ns
     }
 
+    /// When the next command is expected, once one came ([`CommandGate::next_expected_command_ns`]).
+    pub fn next_expected_input_ns(&self) -> Option<u64> {
+        self.gate.next_expected_command_ns()
+    }
+
     /// The robot now, and the instant it holds for.
     pub fn state(&self) -> (State, u64) {
         (self.state, self.state_ns)

@@ -10,6 +10,7 @@ fn params() -> GateParams {
         check: CommandCheck { max_age_ns: 20 * MS, future_tolerance_ns: MS },
         watchdog_ns: 50 * MS,
         brake_limit_nm: 0.5,
+        command_period_ns: 3 * MS,
     }
 }
 
@@ -127,4 +128,17 @@ fn refusals_from_other_publishers_are_reported_at_most_once_a_second() {
     assert_eq!(events, [GateEvent::Unpaired { refused: 1 }, GateEvent::Unpaired { refused: 9 }]);
     g.finish_unpaired(12);
     assert_eq!(g.counts().commands_from_unpaired, 12);
+}
+
+#[test]
+fn the_next_command_is_expected_a_period_after_the_last_valid_one() {
+    let mut g = CommandGate::new(params(), START);
+    assert_eq!(g.next_expected_command_ns(), None);
+    take(&mut g, &command(CommandMode::Track, 1, START + MS), START + 2 * MS);
+    assert_eq!(g.next_expected_command_ns(), Some(START + 5 * MS));
+    // A refused command is no sign of the next.
+    let mut late = command(CommandMode::Track, 2, START + MS);
+    late.tau_l = f64::NAN;
+    take(&mut g, &late, START + 4 * MS);
+    assert_eq!(g.next_expected_command_ns(), Some(START + 5 * MS));
 }

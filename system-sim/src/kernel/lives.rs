@@ -1,0 +1,180 @@
+//! The processes' lives in the kernel: each incarnation's scenario, start, pause, death, and
+//! the robot coasting while no plant drives it.
+
+use rand::Rng;
+
+use controller::transform::Torques;
+use daemon::core::DaemonCore;
+use mocap_bridge::core::BridgeCore;
+use plant_sim::core::PlantCore;
+use plant_sim::dynamics::State;
+use scenario::{FaultSite, Scenario};
+
+use super::{BridgeSim, Kernel, Slot};
+use crate::schedule::{Kind, LinkName, Process, SimFault};
+use crate::trace::{BridgeRun, Life};
+
+impl Kernel<'_> {
+    /// This incarnation's scenario: the file's own faults, and the schedule's of `site` put at
+    /// their instants after `start_ns` (those already begun are this process's past).
+    pub(super) fn incarnation(&self, site: FaultSite, start_ns: u64) -> Scenario {
+        let mut s = self.scenario.clone();
+        let t0 = self.cfg.start_ns;
+        s.faults.extend(
+            self.faults
+                .iter()
+                .filter(|f| matches!(f.kind, Kind::Scenario(k) if k.site() == site))
+                .filter_map(|f| SimFault { at_ns: t0 + f.at_ns, ..*f }.scenario_fault(start_ns)),
+        );
+        s
+    }
+
+    pub(super) fn start(&mut self, p: Process) {
+        let now = self.now;
+        match p {
+            Process::Bridge => {
+                if self.bridge.core.is_some() {
+                    return;
+                }
+                let start = (now as i64 + self.bridge_offset()) as u64 + self.frame_ns;
+                let s = self.incarnation(FaultSite::MocapBridge, start);
+                let stream_id = self.rng.random();
+                self.truth.subscribe();
+                self.bridge = Slot { core: Some(BridgeCore::new(&s, start, stream_id)), ..Slot::empty() };
+            }
+            Process::Daemon => {
+                if self.daemon.core.is_some() {
+                    return;
+                }
+                self.pose.subscribe();
+                self.feedback.subscribe();
+                let core = DaemonCore::new(self.scenario, self.scenario.daemon.controller);
+                self.daemon = Slot { core: Some(core), ..Slot::empty() };
+            }
+            Process::Plant => {
+                if self.plant.core.is_some() {
+                    return;
+                }
+                let s = self.incarnation(FaultSite::Plant, now);
+                let state = self.coasted_to(now);
+                self.command.subscribe();
+                self.plant = Slot { core: Some(PlantCore::new(&s, now, state)), ..Slot::empty() };
+            }
+        }
+        self.trace.life.push((now, p, Life::Started));
+    }
+
+    pub(super) fn set_paused(&mut self, p: Process, paused: bool) {
+        let alive = match p {
+            Process::Bridge => {
+                std::mem::replace(&mut self.bridge.paused, paused) != paused && self.bridge.core.is_some()
+            }
+            Process::Daemon => {
+                std::mem::replace(&mut self.daemon.paused, paused) != paused && self.daemon.core.is_some()
+            }
+            Process::Plant => {
+                std::mem::replace(&mut self.plant.paused, paused) != paused && self.plant.core.is_some()
+            }
+        };
+        if alive {
+            self.trace.life.push((self.now, p, if paused { Life::Paused } else { Life::Resumed }));
+        }
+    }
+
+    /// A process's end: with `Terminated` its own way out first (SIGTERM), with `Killed` none.
+    pub(super) fn stop(&mut self, p: Process, how: Life) {
+        let now = self.now;
+        let graceful = how == Life::Terminated;
+        match p {
+            Process::Bridge => {
+                if self.bridge.core.is_none() {
+                    return;
+                }
+                if graceful {
+                    // Woken by the signal, paused or not: SIGTERM ends a stopped process too
+                    // only once it runs; a paused bridge is resumed by the supervisor's SIGCONT.
+                    let offset = self.bridge_offset();
+                    let core = self.bridge.core.as_mut().expect("alive");
+                    let mut io = BridgeSim {
+                        now: (now as i64 + offset) as u64,
+                        offset,
+                        truth: &mut self.truth,
+                        poses: &mut self.pose,
+                        rng: &mut self.rng,
+                        trace: &mut self.trace,
+                    };
+                    core.end(&mut io);
+                }
+                let core = self.bridge.core.take().expect("alive");
+                self.record_bridge_run(&core);
+                self.truth.unsubscribe();
+                self.bridge = Slot::empty();
+            }
+            Process::Daemon => {
+                if self.daemon.core.is_none() {
+                    return;
+                }
+                if graceful {
+                    self.wake_daemon(true);
+                }
+                self.daemon = Slot::empty();
+                self.pose.unsubscribe();
+                self.feedback.unsubscribe();
+            }
+            Process::Plant => {
+                if self.plant.core.is_none() {
+                    return;
+                }
+                let mut core = self.plant.core.take().expect("alive");
+                self.coast = core.state();
+                self.trace.plant_ends.push(core.summary(0));
+                self.command.unsubscribe();
+                self.plant = Slot::empty();
+            }
+        }
+        self.trace.life.push((now, p, how));
+    }
+
+    pub(super) fn record_bridge_run(&mut self, core: &BridgeCore) {
+        let summary = core.summary();
+        self.trace.bridge_runs.push(BridgeRun {
+            start_ns: core.start_ns(),
+            stream_id: summary.stream_id,
+            touched: core.outlet().fault_log().to_vec(),
+            summary,
+        });
+    }
+
+    /// The robot at `t_ns` with no torque since the plant died, its path kept a tick at a time
+    /// ([`Trace::coasting`]).
+    pub(super) fn coasted_to(&mut self, t_ns: u64) -> State {
+        let tick_ns = (1e9 / self.scenario.plant.rate_hz).round() as u64;
+        let (mut state, mut at) = self.coast;
+        while at < t_ns {
+            let to = t_ns.min(at + tick_ns);
+            let dt = (to - at) as f64 * 1e-9;
+            state = self.physics.advance(&state, Torques::default(), dt, self.scenario.timing.max_substep_s);
+            at = to;
+            self.trace.coasting.push(plant_sim::dynamics::truth(0, at, &state));
+        }
+        self.coast = (state, at);
+        state
+    }
+
+    /// The run's end: the daemon's, the bridge's and the plant's own ways out (SIGTERM), as
+    /// the supervisor stops them.
+    pub(super) fn finish(&mut self) {
+        for p in [Process::Bridge, Process::Daemon, Process::Plant] {
+            self.set_paused(p, false);
+            self.stop(p, Life::Terminated);
+        }
+        self.coasted_to(self.now);
+        self.trace.end_ns = self.now;
+        self.trace.links = vec![
+            (LinkName::Pose.name(), self.pose.counts),
+            (LinkName::Command.name(), self.command.counts),
+            (LinkName::Feedback.name(), self.feedback.counts),
+            (LinkName::Truth.name(), self.truth.counts),
+        ];
+    }
+}
