@@ -20,8 +20,8 @@ pub struct Recorder {
     /// The live view's TCP port; one live view per host and port (namespaces do not separate
     /// them).
     pub live_port: u16,
-    /// The open chunk is written to the file this often [ms]: a killed recorder loses at most
-    /// this much of the run.
+    /// The open chunk is written to the file this often [ms]: a killed recorder loses about
+    /// this much of the run (more if it was held up just before).
     pub flush_interval_ms: f64,
     /// The 3D views derived from the true state (its pose and frame) at this rate [Hz], at most
     /// `plant.rate_hz`; the true state itself is recorded at the plant's full rate.

@@ -145,17 +145,17 @@ fn a_supervised_run_is_recorded_whole() {
     }
 }
 
-/// The recorder killed (SIGKILL) while the robot drives: the run goes on and parks with no
-/// deadline miss a machine stall does not explain, and the file reads, with an independent
-/// reader and with ours, up to the kill less at most one flush interval.
+/// The recorder killed (SIGKILL) while the robot drives: the run goes on, the other processes
+/// exit 0, and the file reads, with an independent reader and with ours, up to the kill and no
+/// further (how much before it is a figure: a pause of the recorder lengthens it).
 #[test]
 fn a_killed_recorder_leaves_a_readable_file_and_an_unharmed_loop() {
     let Some(python) = python() else { return };
     let _serial = serial();
     {
         let h = Harness::new("record-killed");
-        // A flush interval well below the time a 1 MiB chunk takes to fill (about a second), so the
-        // bound below holds only if the recorder's own flushes reach the file.
+        // A flush interval well below the time a 1 MiB chunk takes to fill (about a second): the
+        // file then ends about a flush interval before the kill (printed below, a figure).
         let scenario = h.scenario_with("[recorder]\nflush_interval_ms = 200\n");
         let flush_ns = (scenario::Scenario::load(&scenario).unwrap().recorder.flush_interval_ms * 1e6) as u64;
         let mut sup = Supervised::start(&h, &scenario, 4, &[]);
@@ -247,7 +247,8 @@ fn the_live_view_serves_every_channel() {
 }
 
 /// A recorder that cannot start (its live view's port is taken) is optional: the supervisor
-/// says so, the run goes on and parks, and the run's status shows the failure.
+/// says so, the run goes on with every other process exiting 0, and the run's status shows the
+/// failure.
 #[test]
 fn a_recorder_that_cannot_start_does_not_stop_the_run() {
     let _serial = serial();

@@ -68,6 +68,20 @@ impl Run {
         self.wait_for("the daemon acts again", t_ns, is_acting);
     }
 
+    /// Waits for a STOP (`what`) published after `from_ns` that passes `why`, then for the daemon
+    /// to act after both that STOP and `back_ns` (when the fault ended): the commands between
+    /// the fault and its STOP may still be acting ones, on poses and feedback from before it.
+    fn stops_then_acts(
+        &mut self,
+        what: &str,
+        from_ns: u64,
+        why: impl Fn(&TorqueCommand) -> bool,
+        back_ns: u64,
+    ) {
+        let stop = self.wait_for(what, from_ns, |c| c.mode == CommandMode::Stop as u8 && why(c));
+        self.acting_again_after(stop.publish_time_ns.max(back_ns));
+    }
+
     fn process(&mut self, name: &str) -> &mut Proc {
         match name {
             "mocap-bridge" => &mut self.sys.bridge,
@@ -139,14 +153,13 @@ impl Run {
 fn the_mocap_bridge_stopped_killed_restarted_and_terminated() {
     let _serial = serial();
     let mut r = Run::start("sig-bridge");
+    let timeout = |c: &TorqueCommand| c.stop_reason == StopReason::PoseTimeout as u8;
     let (stopped, continued) = r.pause("mocap-bridge");
-    r.wait_for("a STOP for the missing poses", stopped, |c| c.stop_reason == StopReason::PoseTimeout as u8);
-    r.acting_again_after(continued);
+    r.stops_then_acts("a STOP for the missing poses", stopped, timeout, continued);
 
     let old_stream = r.rec_stream();
     let (killed, restarted) = r.kill_and_restart("mocap-bridge", || {});
-    r.wait_for("a STOP for the missing poses", killed, |c| c.stop_reason == StopReason::PoseTimeout as u8);
-    r.acting_again_after(restarted);
+    r.stops_then_acts("a STOP for the missing poses", killed, timeout, restarted);
     assert_ne!(r.rec_stream(), old_stream, "a restarted bridge starts a new stream");
 
     let terminated = monotonic_ns();
@@ -189,7 +202,7 @@ fn the_daemon_stopped_killed_restarted_and_terminated() {
     let (_, continued) = r.pause("daemon");
     let first = r.wait_for("a command after SIGCONT", continued, |_| true);
     assert_eq!(first.mode, CommandMode::Stop as u8, "acted at once after SIGCONT: {first:?}");
-    r.acting_again_after(continued);
+    r.acting_again_after(first.publish_time_ns);
 
     let ipc = ipc_types::services::Ipc::in_namespace("test-watchdog", &r.h.namespace).unwrap();
     let feedback = ipc.recording_receiver::<ipc_types::messages::ActuatorFeedback>().unwrap();
@@ -244,10 +257,8 @@ fn the_plant_stopped_killed_and_restarted() {
         c.stop_reason == StopReason::FeedbackStale as u8 || c.stop_reason == StopReason::PoseTimeout as u8
     };
     let (stopped, continued) = r.pause("plant-sim");
-    r.wait_for("a STOP for the plant's silence", stopped, stale);
-    r.acting_again_after(continued);
+    r.stops_then_acts("a STOP for the plant's silence", stopped, stale, continued);
     let (killed, restarted) = r.kill_and_restart("plant-sim", || {});
-    r.wait_for("a STOP for the plant's silence", killed, stale);
-    r.acting_again_after(restarted);
+    r.stops_then_acts("a STOP for the plant's silence", killed, stale, restarted);
     r.finish();
 }
