@@ -101,6 +101,52 @@ fn ten_thousand_random_schedules_break_no_invariant() {
     );
 }
 
+/// The schedules that found real bugs, shrunk: seed, the faults kept, the faults they are (so a
+/// change of the generator that would make the seed test something else fails here), and the
+/// bug. Each failed with its fix undone (`docs/simulation.md`, "What VOPR and the suite found").
+const REGRESSIONS: &[(u64, &[usize], &str, &str)] = &[
+    (
+        4984,
+        &[1],
+        "term:mocap-bridge@0.9911790260000001+69",
+        "a pose taken with its stream's end counted towards the next stream's recovery",
+    ),
+    (5034, &[2], "term:mocap-bridge@0.312494207+60", "the same, the bridge terminated earlier"),
+    (
+        6622,
+        &[1, 3],
+        "repeat-frame@0.404767449+117,term:mocap-bridge@0.533504227+153",
+        "the same, after repeated frames",
+    ),
+    (
+        14554,
+        &[1, 4, 5],
+        "repeat-frame@1.344878964+73,kill:plant-sim@0.8742300110000001+476,lie@1.148174241+22",
+        "a repeated frame number taken as a jump ahead refused every true frame after it",
+    ),
+    (
+        19421,
+        &[0, 2, 3],
+        "kill:plant-sim@0.8799198720000001+490,lie@0.9944514760000001+80,repeat-frame@1.314598747+69",
+        "the same, in another order",
+    ),
+];
+
+#[test]
+fn the_schedules_that_found_bugs_break_no_invariant() {
+    let base = scenario();
+    for &(seed, keep, faults, bug) in REGRESSIONS {
+        let s = vopr::Schedule::draw(&base, seed, Some(keep));
+        assert_eq!(
+            schedule::to_text(&s.faults),
+            faults,
+            "seed {seed}: the generator changed; find the seeds again"
+        );
+        let v = vopr::judge(&s);
+        assert!(v.is_empty(), "seed {seed} ({bug}) fails again: {v:#?}");
+    }
+}
+
 /// The core modules: the processes' logic the simulation runs (and the controller they call).
 const CORES: &[&str] = &[
     "daemon/src/core.rs",
