@@ -422,6 +422,28 @@ fn steps(levels: impl Iterator<Item = (f64, f64)>) -> Vec<(f64, f64)> {
 
 /// Writes `file`: a white canvas titled with `heading` and the scenario's description, with the
 /// area below the title drawn by `draw`.
+/// A `size` figure drawn by `draw` on a white canvas and written to `file` as PNG. Drawn in
+/// memory and encoded by the `png` crate: plotters' own encoder would bring the whole `image`
+/// crate (every format it decodes) into each build.
+pub fn png(file: &Path, size: (u32, u32), draw: impl FnOnce(&Area) -> Result<()>) -> Result<()> {
+    let mut pixels = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area();
+        root.fill(&WHITE)?;
+        draw(&root)?;
+        root.present()?;
+    }
+    let write = || -> Result<()> {
+        let out = std::io::BufWriter::new(std::fs::File::create(file)?);
+        let mut encoder = ::png::Encoder::new(out, size.0, size.1);
+        encoder.set_color(::png::ColorType::Rgb);
+        encoder.set_depth(::png::BitDepth::Eight);
+        encoder.write_header()?.write_image_data(&pixels)?;
+        Ok(())
+    };
+    write().with_context(|| format!("writing {}", file.display()))
+}
+
 fn figure(
     file: &Path,
     size: (u32, u32),
@@ -433,21 +455,20 @@ fn figure(
     if let Some(dir) = file.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let root = BitMapBackend::new(file, size).into_drawing_area();
-    root.fill(&WHITE)?;
-    let centre = size.0 as i32 / 2;
-    let top = TextStyle::from((FONT, TITLE_PX).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
-    root.draw_text(heading, &top, (centre, 10))?;
-    let mut title_px = 10 + TITLE_PX + 8;
-    if !scenario.description.is_empty() {
-        let sub = TextStyle::from((FONT, SUBTITLE_PX).into_font())
-            .color(&RGBColor(70, 70, 70))
-            .pos(Pos::new(HPos::Center, VPos::Top));
-        root.draw_text(&scenario.description, &sub, (centre, title_px as i32))?;
-        title_px += SUBTITLE_PX + 8;
-    }
-    draw(&root.split_vertically(title_px).1)?;
-    root.present().with_context(|| format!("writing {}", file.display()))
+    png(file, size, |root| {
+        let centre = size.0 as i32 / 2;
+        let top = TextStyle::from((FONT, TITLE_PX).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
+        root.draw_text(heading, &top, (centre, 10))?;
+        let mut title_px = 10 + TITLE_PX + 8;
+        if !scenario.description.is_empty() {
+            let sub = TextStyle::from((FONT, SUBTITLE_PX).into_font())
+                .color(&RGBColor(70, 70, 70))
+                .pos(Pos::new(HPos::Center, VPos::Top));
+            root.draw_text(&scenario.description, &sub, (centre, title_px as i32))?;
+            title_px += SUBTITLE_PX + 8;
+        }
+        draw(&root.split_vertically(title_px).1)
+    })
 }
 
 /// plotters' ab_glyph backend does not look up system fonts: it renders only fonts registered by

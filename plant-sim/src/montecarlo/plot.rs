@@ -55,30 +55,35 @@ pub fn render(outcomes: &[Outcome], dir: &Path) -> Result<Vec<PathBuf>> {
 /// Each run as a dot at its start position (goal at the origin), coloured by its outcome.
 fn outcome_map(outcomes: &[Outcome], file: &Path) -> Result<()> {
     let names = controllers(outcomes);
-    let root = BitMapBackend::new(file, (560 * names.len() as u32, 600)).into_drawing_area();
-    root.fill(&WHITE)?;
-    for (area, name) in root.split_evenly((1, names.len())).iter().zip(&names) {
-        let runs: Vec<&Outcome> = outcomes.iter().filter(|o| o.controller == *name).collect();
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("{name}: outcome by start position"), (FONT, 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(-4.2..4.2, -4.2..4.2)?;
-        chart.configure_mesh().x_desc("start x [m]").y_desc("start y [m]").label_style((FONT, 14)).draw()?;
-        for (k, (label, color)) in OUTCOMES.iter().enumerate() {
-            let points: Vec<(f64, f64)> =
-                runs.iter().filter(|o| class(o) == k).map(|o| (o.start_x, o.start_y)).collect();
-            let n = points.len();
+    crate::plot::png(file, (560 * names.len() as u32, 600), |root| {
+        for (area, name) in root.split_evenly((1, names.len())).iter().zip(&names) {
+            let runs: Vec<&Outcome> = outcomes.iter().filter(|o| o.controller == *name).collect();
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("{name}: outcome by start position"), (FONT, 20))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(50)
+                .build_cartesian_2d(-4.2..4.2, -4.2..4.2)?;
             chart
-                .draw_series(points.into_iter().map(|p| Circle::new(p, 3, color.filled())))?
-                .label(format!("{label} ({n})"))
-                .legend(move |(x, y)| Circle::new((x + 8, y), 4, color.filled()));
+                .configure_mesh()
+                .x_desc("start x [m]")
+                .y_desc("start y [m]")
+                .label_style((FONT, 14))
+                .draw()?;
+            for (k, (label, color)) in OUTCOMES.iter().enumerate() {
+                let points: Vec<(f64, f64)> =
+                    runs.iter().filter(|o| class(o) == k).map(|o| (o.start_x, o.start_y)).collect();
+                let n = points.len();
+                chart
+                    .draw_series(points.into_iter().map(|p| Circle::new(p, 3, color.filled())))?
+                    .label(format!("{label} ({n})"))
+                    .legend(move |(x, y)| Circle::new((x + 8, y), 4, color.filled()));
+            }
+            chart.draw_series([Cross::new((0.0, 0.0), 8, BLACK.stroke_width(2))])?;
+            legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
-        chart.draw_series([Cross::new((0.0, 0.0), 8, BLACK.stroke_width(2))])?;
-        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
-    }
-    root.present().with_context(|| format!("writing {}", file.display()))
+        Ok(())
+    })
 }
 
 /// Histogram of each run's least clearance to an obstacle boundary (negative: inside).
@@ -150,30 +155,30 @@ fn lines(
     series: &[(&str, Vec<(f64, f64)>)],
     legend_at: SeriesLabelPosition,
 ) -> Result<()> {
-    let root = BitMapBackend::new(file, (900, 520)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(caption, (FONT, 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
-        .build_cartesian_2d(x.clone(), y.clone())?;
-    chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).label_style((FONT, 14)).draw()?;
-    if x.start < 0.0 {
-        chart.draw_series([Rectangle::new(
-            [(x.start, y.start), (0.0, y.end)],
-            RGBColor(214, 39, 40).mix(0.08).filled(),
-        )])?;
-    }
-    for (i, (name, points)) in series.iter().enumerate() {
-        let color = SERIES[i % SERIES.len()];
-        chart
-            .draw_series([PathElement::new(points.clone(), color.stroke_width(2))])?
-            .label(*name)
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
-    }
-    legend(&mut chart, legend_at)?;
-    root.present().with_context(|| format!("writing {}", file.display()))
+    crate::plot::png(file, (900, 520), |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(caption, (FONT, 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(x.clone(), y.clone())?;
+        chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).label_style((FONT, 14)).draw()?;
+        if x.start < 0.0 {
+            chart.draw_series([Rectangle::new(
+                [(x.start, y.start), (0.0, y.end)],
+                RGBColor(214, 39, 40).mix(0.08).filled(),
+            )])?;
+        }
+        for (i, (name, points)) in series.iter().enumerate() {
+            let color = SERIES[i % SERIES.len()];
+            chart
+                .draw_series([PathElement::new(points.clone(), color.stroke_width(2))])?
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+        }
+        legend(&mut chart, legend_at)?;
+        Ok(())
+    })
 }
 
 fn legend<'a, 'b: 'a>(

@@ -10,7 +10,7 @@
 //! - `safe_step`: the `safe` mode's whole step (route, nominal, filter with its held-interval
 //!   checks) on the states of its own 10 s run on the same scenario.
 //!
-//! Run: `cargo bench -p tests --bench control_step`.
+//! Run: `cargo bench -p bench --bench control_step`.
 
 use std::hint::black_box;
 
