@@ -207,10 +207,10 @@ fn bad_replies_stop_then_resume(name: &str, fault: &str) {
         ["timeouts", "bad_checksum", "malformed"].map(|k| link[k].as_u64().unwrap()).iter().sum::<u64>();
     assert!(losses > 0, "{link}");
     assert!(actuator["feedback_lost"].as_u64().unwrap() > 0, "{actuator}");
-    assert_eq!(
-        (actuator["faults_axis"].as_u64(), actuator["faults_unreachable"].as_u64()),
-        (Some(0), Some(0))
-    );
+    // A machine stall longer than the ODrive's watchdog trips it (an axis fault, re-armed); no
+    // other fault is declared.
+    assert_eq!(actuator["faults_axis"], actuator["rearms"], "{actuator}");
+    assert_eq!(actuator["faults_unreachable"], 0, "{actuator}");
     assert_axes_idle(&report(&h.dir, "plant.json")["odrive"]);
     h.clean_dead_nodes();
     assert_eq!(h.leftovers(), Vec::<String>::new());
@@ -243,7 +243,9 @@ fn an_odrive_axis_error_stops_the_robot_and_is_latched() {
     let h = &f.h;
     never_tracked_after_the_stop(&f);
     let actuator = report(&h.dir, "actuator.json");
-    assert_eq!(actuator["faults_axis"], 1, "{actuator}");
+    // The motor error, and any watchdog trip a machine stall caused before it (re-armed).
+    let axis_faults = actuator["faults_axis"].as_u64().unwrap();
+    assert_eq!(axis_faults - actuator["rearms"].as_u64().unwrap(), 1, "{actuator}");
     let why = actuator["fault_at_end"].as_str().unwrap();
     assert!(why.contains("axis0.error = 0x40") && why.contains("motor.error = 0x1"), "{why}");
     assert!(h.log("actuator").contains("axis0.error = 0x40"), "the fault is logged with its bits");

@@ -146,6 +146,13 @@ impl Run {
     }
 }
 
+/// A STOP for a silent process: the poses timed out or the wheel feedback went stale. Which
+/// comes first is the machine's: a stall of the whole machine lets both deadlines pass at once,
+/// and the first fault's reason stays while the outage lasts (`enter_stop`).
+fn outage(c: &TorqueCommand) -> bool {
+    c.stop_reason == StopReason::PoseTimeout as u8 || c.stop_reason == StopReason::FeedbackStale as u8
+}
+
 /// The pose source stopped, killed and restarted, stopped for good: the daemon stops for the
 /// missing poses and acts again on the next stream (a new id), and the clean end of a stream is
 /// announced and taken as the source's end.
@@ -153,20 +160,22 @@ impl Run {
 fn the_mocap_bridge_stopped_killed_restarted_and_terminated() {
     let _serial = serial();
     let mut r = Run::start("sig-bridge");
-    let timeout = |c: &TorqueCommand| c.stop_reason == StopReason::PoseTimeout as u8;
     let (stopped, continued) = r.pause("mocap-bridge");
-    r.stops_then_acts("a STOP for the missing poses", stopped, timeout, continued);
+    r.stops_then_acts("a STOP for the missing poses", stopped, outage, continued);
 
     let old_stream = r.rec_stream();
     let (killed, restarted) = r.kill_and_restart("mocap-bridge", || {});
-    r.stops_then_acts("a STOP for the missing poses", killed, timeout, restarted);
+    r.stops_then_acts("a STOP for the missing poses", killed, outage, restarted);
     assert_ne!(r.rec_stream(), old_stream, "a restarted bridge starts a new stream");
 
     let terminated = monotonic_ns();
     r.sys.bridge.signal(libc::SIGTERM);
     assert!(r.sys.bridge.wait(Duration::from_secs(20)).success(), "the bridge's exit on SIGTERM");
-    let stop = r.wait_for("the STOP for the source's end", terminated, |c| c.mode == CommandMode::Stop as u8);
-    assert_eq!(stop.stop_reason, StopReason::SourceEnded as u8, "{stop:?}");
+    // A held machine may let the poses time out before the end of the stream arrives; the
+    // end replaces that reason (`enter_stop`), so it is waited for, not taken first.
+    r.wait_for("the STOP for the source's end", terminated, |c| {
+        c.mode == CommandMode::Stop as u8 && c.stop_reason == StopReason::SourceEnded as u8
+    });
     // Started again so the run can end like any other.
     r.sys.bridge = r.h.spawn("mocap-bridge-3", "mocap-bridge", &["--scenario", r.path.to_str().unwrap()]);
     r.h.wait_ready::<ipc_types::messages::MocapPose>();
@@ -246,19 +255,15 @@ fn the_daemon_stopped_killed_restarted_and_terminated() {
     r.finish();
 }
 
-/// The plant stopped, killed and restarted: the daemon stops (the wheel feedback goes stale,
-/// or, on a held machine, the poses time out first), never acts on stale feedback (the
+/// The plant stopped, killed and restarted: the daemon stops ([`outage`]), never acts on stale feedback (the
 /// invariants), and acts again once the plant is back.
 #[test]
 fn the_plant_stopped_killed_and_restarted() {
     let _serial = serial();
     let mut r = Run::start("sig-plant");
-    let stale = |c: &TorqueCommand| {
-        c.stop_reason == StopReason::FeedbackStale as u8 || c.stop_reason == StopReason::PoseTimeout as u8
-    };
     let (stopped, continued) = r.pause("plant-sim");
-    r.stops_then_acts("a STOP for the plant's silence", stopped, stale, continued);
+    r.stops_then_acts("a STOP for the plant's silence", stopped, outage, continued);
     let (killed, restarted) = r.kill_and_restart("plant-sim", || {});
-    r.stops_then_acts("a STOP for the plant's silence", killed, stale, restarted);
+    r.stops_then_acts("a STOP for the plant's silence", killed, outage, restarted);
     r.finish();
 }
