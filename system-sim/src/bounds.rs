@@ -108,3 +108,35 @@ impl Bounds {
         (after_capture - self.pose_link_ns as i64) as f64 * 1e-6
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The bounds of the experiment scenario, written out by hand from its file
+    /// (`scenarios/paper-experiment.toml`) and the simulation's default model, so that a bug in
+    /// the functions the processes and [`Bounds::of`] share cannot cancel out in the suite.
+    #[test]
+    fn the_experiment_scenarios_bounds_are_the_ones_its_file_gives() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper-experiment.toml");
+        let b = Bounds::of(&Scenario::load(path).unwrap(), &SimConfig::default());
+        // pose_deadline_ms = 10
+        assert_eq!(b.pose_stop_ns(), 10_000_000);
+        // feedback_max_age_ms = 20, and the nanosecond after which it is too old
+        assert_eq!(b.feedback_stop_ns(), 20_000_001);
+        // watchdog_timeout_ms = 50, at the next tick of the plant's rate_hz = 1000
+        assert_eq!(b.watchdog_trip_ns(), 51_000_000);
+        // resume_after_valid_poses = 33
+        assert_eq!(b.recovery_poses(), 33);
+        // max_consecutive_rejections = 5
+        assert_eq!(b.daemon.max_consecutive_rejections, 5);
+        // safe mode: a period of control_rate_hz = 330 plus hold_allowance_ms = 3, truncated
+        assert_eq!(b.command_validity_ns, 3_030_303 + 3_000_000);
+        // 1/330 s, truncated to the nanosecond
+        assert_eq!(b.frame_ns, 3_030_303);
+        // mocap latency_ms = 0, and the pose link's 50 us
+        assert_eq!(b.arrival_stop_ns(), 50_000);
+        // a control step of 10 us, no jitter
+        assert_eq!(b.step_ns, 10_000);
+    }
+}

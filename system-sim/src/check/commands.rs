@@ -127,6 +127,7 @@ pub(super) fn provenance(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Vi
     let life = |t: u64| daemon_starts.iter().filter(|&&d| d <= t).count();
     let mut acted: Option<(usize, MocapPose)> = None;
     // The newest feedback stamp taken by each command's pose receipt (receipts only grow).
+    let taken = super::fit_feedback_taken(trace);
     let (mut fb_next, mut newest_fb) = (0, None::<u64>);
     for c in trace.commands.iter().filter(|c| is_acting(c)) {
         let at = c.publish_time_ns;
@@ -196,7 +197,7 @@ pub(super) fn provenance(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Vi
             }
         }
         acted = Some((life(at), *p));
-        while let Some(&(_, stamp)) = trace.feedback_taken.get(fb_next).filter(|(t, _)| *t <= r) {
+        while let Some(&(_, stamp)) = taken.get(fb_next).filter(|(t, _)| *t <= r) {
             newest_fb = Some(newest_fb.map_or(stamp, |n| n.max(stamp)));
             fb_next += 1;
         }

@@ -2,6 +2,7 @@
 //! run before the daemon acts again.
 
 use actuator::gate::GateEvent;
+use daemon::events::Telemetry;
 use ipc_types::messages::{StopReason, TorqueCommand};
 
 use super::{Violation, accepted, fail, is_acting, is_stop};
@@ -87,7 +88,7 @@ pub(super) fn feedback_deadline(b: &Bounds, trace: &Trace, v: &mut Vec<Violation
             fail(v, "feedback deadline", at, format!("acting on wheel feedback stamped {newest} ns"));
         }
     };
-    for &(at, stamp) in &trace.feedback_taken {
+    for (at, stamp) in super::fit_feedback_taken(trace) {
         if stamp > newest {
             check(newest, at, v);
             newest = stamp;
@@ -197,6 +198,20 @@ pub(super) fn recovery(b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
                 c.publish_time_ns,
                 format!("acted after {answered} recovering STOPs of {need}"),
             );
+            continue;
+        }
+        // A refused pose gets no command of its own, so the STOPs alone would not show it: none
+        // may fall inside the run (after the first of its STOPs, up to the acting command).
+        let first = trace.commands[i - need.max(1)].publish_time_ns;
+        let refused = trace.daemon_events.iter().find_map(|e| match *e {
+            Telemetry::Rejected { frame, at_ns, .. } if at_ns > first && at_ns <= c.publish_time_ns => {
+                Some(frame)
+            }
+            _ => None,
+        });
+        if let Some(frame) = refused {
+            let what = format!("acted with frame {frame} refused inside its run of {need} recovering STOPs");
+            fail(v, "recovery", c.publish_time_ns, what);
         }
     }
 }

@@ -26,7 +26,7 @@
 //! - **the end**: the last command of a run whose daemon lives at its end is STOP.
 
 use actuator::gate::GateEvent;
-use ipc_types::messages::{CommandMode, TorqueCommand};
+use ipc_types::messages::{CommandMode, PlantMode, TorqueCommand};
 use scenario::{ControllerKind, Scenario};
 
 use crate::bounds::Bounds;
@@ -61,6 +61,23 @@ pub fn is_acting(c: &TorqueCommand) -> bool {
 
 fn is_stop(c: &TorqueCommand) -> bool {
     c.mode == CommandMode::Stop as u8
+}
+
+/// The wheel feedback the daemon took that was fit to act on, judged from the messages
+/// themselves (not from a motor controller in fault, every field finite): (taken at, its
+/// stamp), in the order taken. A sample the daemon took and refused is no fresh feedback; one
+/// whose message the trace does not hold counts as unfit, so that a gap in what was recorded
+/// cannot make feedback fresh.
+fn fit_feedback_taken(trace: &Trace) -> Vec<(u64, u64)> {
+    let fit: std::collections::BTreeMap<u64, bool> = trace
+        .feedback
+        .iter()
+        .map(|f| {
+            let values = [f.wheel_speed_l, f.wheel_speed_r, f.v, f.omega, f.applied_tau_l, f.applied_tau_r];
+            (f.time_ns, f.plant_mode != PlantMode::Fault as u8 && values.iter().all(|x| x.is_finite()))
+        })
+        .collect();
+    trace.feedback_taken.iter().copied().filter(|(_, stamp)| fit.get(stamp) == Some(&true)).collect()
 }
 
 /// What the run's robot did that a report shows: the least clearance while the plant drove it,
