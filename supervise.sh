@@ -171,6 +171,9 @@ stop_pid() {
   [ -n "$p" ] || return 0
   if kill -0 "$p" 2>/dev/null; then
     kill -TERM "$p" 2>/dev/null || true
+    # A stopped process (SIGSTOP) acts on SIGTERM only once it runs: the daemon's way out
+    # sends its STOP, which a SIGKILL would not.
+    kill -CONT "$p" 2>/dev/null || true
     for _ in $(seq 50); do kill -0 "$p" 2>/dev/null || break; sleep 0.1; done
     if kill -0 "$p" 2>/dev/null; then
       log "pid $p did not stop within 5 s: SIGKILL"

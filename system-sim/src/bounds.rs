@@ -79,6 +79,20 @@ impl Bounds {
         self.latency_ns + self.pose_link_ns
     }
 
+    /// SIGTERM while the poses flow: a process ends after its next wake-up (its shell checks
+    /// the flag once per loop), which comes with the next frame at the latest: a frame after the
+    /// signal (to the nanosecond's rounding of the frame instants), and that step. The daemon's
+    /// shutdown STOP comes at most this long after the signal.
+    pub fn terminated_ns(&self) -> u64 {
+        self.frame_ns + 1 + self.step_ns
+    }
+
+    /// The bridge's SIGTERM: its next frame, then the end of the stream, which stops the daemon
+    /// on arrival (a step later at most, if the frame before it is being taken).
+    pub fn stream_end_ns(&self) -> u64 {
+        self.frame_ns + 1 + self.arrival_stop_ns() + self.step_ns
+    }
+
     /// No valid command reaches the plant: its watchdog trips at the latest this long after the
     /// last one's arrival (its timeout, at the first tick after).
     pub fn watchdog_trip_ns(&self) -> u64 {
@@ -138,5 +152,8 @@ mod tests {
         assert_eq!(b.arrival_stop_ns(), 50_000);
         // a control step of 10 us, no jitter
         assert_eq!(b.step_ns, 10_000);
+        // SIGTERM: the next frame, and its step (and the link, for the end of the stream)
+        assert_eq!(b.terminated_ns(), 3_030_304 + 10_000);
+        assert_eq!(b.stream_end_ns(), 3_030_304 + 50_000 + 10_000);
     }
 }

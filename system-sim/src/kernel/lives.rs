@@ -34,6 +34,7 @@ impl Kernel<'_> {
         match p {
             Process::Bridge => {
                 if self.bridge.core.is_some() {
+                    self.bridge.restart = self.bridge.terminating;
                     return;
                 }
                 let start = (now as i64 + self.bridge_offset()) as u64 + self.frame_ns;
@@ -44,6 +45,7 @@ impl Kernel<'_> {
             }
             Process::Daemon => {
                 if self.daemon.core.is_some() {
+                    self.daemon.restart = self.daemon.terminating;
                     return;
                 }
                 self.pose.subscribe();
@@ -53,6 +55,7 @@ impl Kernel<'_> {
             }
             Process::Plant => {
                 if self.plant.core.is_some() {
+                    self.plant.restart = self.plant.terminating;
                     return;
                 }
                 let s = self.incarnation(FaultSite::Plant, now);
@@ -81,6 +84,38 @@ impl Kernel<'_> {
         }
     }
 
+    /// SIGTERM: the flag its shell checks after each wake-up.
+    pub(super) fn terminate(&mut self, p: Process) {
+        match p {
+            Process::Bridge => self.bridge.terminating = self.bridge.core.is_some(),
+            Process::Daemon => self.daemon.terminating = self.daemon.core.is_some(),
+            Process::Plant => self.plant.terminating = self.plant.core.is_some(),
+        }
+    }
+
+    /// A process that got SIGTERM ends, its wake-up done.
+    pub(super) fn end_if_terminating(&mut self, p: Process) {
+        let terminating = match p {
+            Process::Bridge => self.bridge.terminating,
+            Process::Daemon => self.daemon.terminating,
+            Process::Plant => self.plant.terminating,
+        };
+        let restart = match p {
+            Process::Bridge => self.bridge.restart,
+            Process::Daemon => self.daemon.restart,
+            Process::Plant => self.plant.restart,
+        };
+        if terminating {
+            self.stop(p, Life::Terminated);
+            if restart {
+                // The supervisor sees the exit, then starts it: the next nanosecond.
+                let at = self.now + 1;
+                let i = self.actions.partition_point(|(t, _)| *t <= at);
+                self.actions.insert(i.max(self.next_action), (at, super::Action::Start(p)));
+            }
+        }
+    }
+
     /// A process's end: with `Terminated` its own way out first (SIGTERM), with `Killed` none.
     pub(super) fn stop(&mut self, p: Process, how: Life) {
         let now = self.now;
@@ -91,8 +126,8 @@ impl Kernel<'_> {
                     return;
                 }
                 if graceful {
-                    // Woken by the signal, paused or not: SIGTERM ends a stopped process too
-                    // only once it runs; a paused bridge is resumed by the supervisor's SIGCONT.
+                    // After its last wake-up (a SIGTERM in the run), or at the run's end (the
+                    // supervisor's SIGTERM, with the SIGCONT that wakes a stopped process).
                     let offset = self.bridge_offset();
                     let core = self.bridge.core.as_mut().expect("alive");
                     let mut io = BridgeSim {

@@ -7,6 +7,8 @@
 //! (bridge, daemon, plant), then a lying writer if one is at work. A process is due when its
 //! core's next wake-up has come or an arrival woke it, and it is not still busy with its last
 //! wake-up (the daemon's control steps take time: [`crate::config::SimConfig::compute_ns`]).
+//! SIGTERM sets a process's flag; it takes its own way out after its next wake-up, as each
+//! shell checks the flag once per loop (a paused one only once it is resumed).
 //! A paused process runs nothing while its buffers fill and overflow as they would; a dead one
 //! has no buffers; a started one gets its topics' history. While the plant is dead the robot
 //! coasts (no motor torque). Everything random comes from one generator seeded by the run's
@@ -64,11 +66,15 @@ struct Slot<C> {
     busy_until: u64,
     /// An arrival on the topic it blocks on woke it.
     notified: bool,
+    /// SIGTERM came: it ends after its next wake-up (each shell checks its flag once per loop).
+    terminating: bool,
+    /// Its restart came while it was still on its way out: it starts again once it ended.
+    restart: bool,
 }
 
 impl<C> Slot<C> {
     fn empty() -> Self {
-        Self { core: None, paused: false, busy_until: 0, notified: false }
+        Self { core: None, paused: false, busy_until: 0, notified: false, terminating: false, restart: false }
     }
 
     /// When it runs next (its core's wake-up `next` on the world's clock), given `now`.
@@ -223,7 +229,7 @@ impl<'a> Kernel<'a> {
                 Action::Pause(p) => self.set_paused(p, true),
                 Action::Resume(p) => self.set_paused(p, false),
                 Action::Kill(p) => self.stop(p, Life::Killed),
-                Action::Terminate(p) => self.stop(p, Life::Terminated),
+                Action::Terminate(p) => self.terminate(p),
                 Action::LieStart => self.liar = Some(Liar { next_ns: self.now, seq: 0 }),
                 Action::LieEnd => self.liar = None,
             }
@@ -247,12 +253,15 @@ impl<'a> Kernel<'a> {
         let offset = self.bridge_offset();
         if self.bridge.due(|c| (c.next_wakeup_ns() as i64 - offset) as u64, now) == now {
             self.wake_bridge();
+            self.end_if_terminating(Process::Bridge);
         }
         if self.daemon.due(DaemonCore::next_wakeup_ns, now) == now {
             self.wake_daemon(false);
+            self.end_if_terminating(Process::Daemon);
         }
         if self.plant.due(PlantCore::next_wakeup_ns, now) == now {
             self.wake_plant();
+            self.end_if_terminating(Process::Plant);
         }
     }
 
@@ -276,9 +285,11 @@ impl<'a> Kernel<'a> {
     fn wake_daemon(&mut self, shutdown: bool) {
         let Some(core) = self.daemon.core.as_mut() else { return };
         self.daemon.notified = false;
+        // The way out follows the wake-up it came after.
+        let now = if shutdown { self.now.max(self.daemon.busy_until) } else { self.now };
         let mut io = DaemonSim {
-            now: self.now,
-            woke: self.now,
+            now,
+            woke: now,
             cfg: self.cfg,
             faults: self.faults,
             poses: &mut self.pose,

@@ -254,15 +254,19 @@ pub(super) fn judge_daemon_gone(r: &Run) -> Result<Row, String> {
 pub(super) fn judge_daemon_sigterm(r: &Run) -> Result<Row, String> {
     r.tracking_before(r.onset())?;
     let stop = r.first_stop_after(r.onset())?;
-    if stop.stop_reason != StopReason::Shutdown as u8 || stop.publish_time_ns != r.onset() {
-        return r.fail(format!("not the shutdown STOP at the signal: {stop:?}"));
+    let reaction = stop.publish_time_ns - r.onset();
+    if stop.stop_reason != StopReason::Shutdown as u8 || reaction > r.b.terminated_ns() {
+        return r.fail(format!("not the shutdown STOP within its bound of the signal: {stop:?}"));
+    }
+    if let Some(c) = r.commands().iter().find(|c| c.publish_time_ns > stop.publish_time_ns) {
+        return r.fail(format!("a command after the shutdown STOP: {c:?}"));
     }
     r.at_rest_within_braking(stop.publish_time_ns)?;
     Ok(Row {
         fault: r.fault,
-        bound: Some((0, "signal")),
-        simulated_ns: Some(0),
-        outcome: "STOP (shutdown) at once, at rest".into(),
+        bound: Some((r.b.terminated_ns(), "signal")),
+        simulated_ns: Some(reaction),
+        outcome: "STOP (shutdown) after the wake-up under way, no command after it, at rest".into(),
     })
 }
 
@@ -298,15 +302,15 @@ pub(super) fn judge_bridge_sigterm(r: &Run) -> Result<Row, String> {
     r.tracking_before(r.onset())?;
     let stop = r.first_stop_after(r.onset())?;
     let reaction = stop.publish_time_ns - r.onset();
-    if stop.stop_reason != StopReason::SourceEnded as u8 || reaction > r.b.arrival_stop_ns() {
+    if stop.stop_reason != StopReason::SourceEnded as u8 || reaction > r.b.stream_end_ns() {
         return r.fail(format!("STOP {reaction} ns after the signal (reason {})", stop.stop_reason));
     }
     r.at_rest_within_braking(stop.publish_time_ns)?;
     Ok(Row {
         fault: r.fault,
-        bound: Some((r.b.arrival_stop_ns(), "signal")),
+        bound: Some((r.b.stream_end_ns(), "signal")),
         simulated_ns: Some(reaction),
-        outcome: "end of stream announced: STOP at once, at rest".into(),
+        outcome: "its next frame, then the end of the stream: STOP on its arrival, at rest".into(),
     })
 }
 
