@@ -110,9 +110,11 @@ fn main() -> anyhow::Result<()> {
             if let Some(keep) = keep {
                 let sched = vopr::Schedule::draw(&s, seed, Some(&keep));
                 println!("faults: {}", schedule::to_text(&sched.faults));
-                for v in vopr::judge(&sched) {
+                let violations = vopr::judge(&sched);
+                for v in &violations {
                     println!("VIOLATION {v}");
                 }
+                anyhow::ensure!(violations.is_empty(), "{} invariants broken", violations.len());
                 return Ok(());
             }
             let started = std::time::Instant::now();

@@ -74,7 +74,10 @@ fn commit_seed() -> u64 {
         .ok()
         .filter(|o| o.status.success())
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
-    head.and_then(|h| u64::from_str_radix(&h[..16.min(h.len())], 16).ok()).unwrap_or(1)
+    head.and_then(|h| u64::from_str_radix(&h[..16.min(h.len())], 16).ok()).unwrap_or_else(|| {
+        eprintln!("no git commit to seed from: VOPR seeds from 1 (set VOPR_SEED to choose)");
+        1
+    })
 }
 
 #[test]
