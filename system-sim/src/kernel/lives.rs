@@ -10,7 +10,7 @@ use plant_sim::core::PlantCore;
 use plant_sim::dynamics::State;
 use scenario::{FaultSite, Scenario};
 
-use super::{BridgeSim, Kernel, Slot};
+use super::{BridgeSim, Kernel, Signals, Slot};
 use crate::schedule::{Kind, LinkName, Process, SimFault};
 use crate::trace::{BridgeRun, Life};
 
@@ -30,13 +30,14 @@ impl Kernel<'_> {
     }
 
     pub(super) fn start(&mut self, p: Process) {
+        let (alive, signals) = self.signals(p);
+        if alive {
+            signals.restart = signals.terminating;
+            return;
+        }
         let now = self.now;
         match p {
             Process::Bridge => {
-                if self.bridge.core.is_some() {
-                    self.bridge.restart = self.bridge.terminating;
-                    return;
-                }
                 let start = (now as i64 + self.bridge_offset()) as u64 + self.frame_ns;
                 let s = self.incarnation(FaultSite::MocapBridge, start);
                 let stream_id = self.rng.random();
@@ -44,20 +45,12 @@ impl Kernel<'_> {
                 self.bridge = Slot { core: Some(BridgeCore::new(&s, start, stream_id)), ..Slot::empty() };
             }
             Process::Daemon => {
-                if self.daemon.core.is_some() {
-                    self.daemon.restart = self.daemon.terminating;
-                    return;
-                }
                 self.pose.subscribe();
                 self.feedback.subscribe();
                 let core = DaemonCore::new(self.scenario, self.scenario.daemon.controller);
                 self.daemon = Slot { core: Some(core), ..Slot::empty() };
             }
             Process::Plant => {
-                if self.plant.core.is_some() {
-                    self.plant.restart = self.plant.terminating;
-                    return;
-                }
                 let s = self.incarnation(FaultSite::Plant, now);
                 let state = self.coasted_to(now);
                 self.command.subscribe();
@@ -67,44 +60,31 @@ impl Kernel<'_> {
         self.trace.life.push((now, p, Life::Started));
     }
 
+    /// Whether `p` lives, and what the schedule did to it.
+    fn signals(&mut self, p: Process) -> (bool, &mut Signals) {
+        match p {
+            Process::Bridge => (self.bridge.core.is_some(), &mut self.bridge.signals),
+            Process::Daemon => (self.daemon.core.is_some(), &mut self.daemon.signals),
+            Process::Plant => (self.plant.core.is_some(), &mut self.plant.signals),
+        }
+    }
+
     pub(super) fn set_paused(&mut self, p: Process, paused: bool) {
-        let alive = match p {
-            Process::Bridge => {
-                std::mem::replace(&mut self.bridge.paused, paused) != paused && self.bridge.core.is_some()
-            }
-            Process::Daemon => {
-                std::mem::replace(&mut self.daemon.paused, paused) != paused && self.daemon.core.is_some()
-            }
-            Process::Plant => {
-                std::mem::replace(&mut self.plant.paused, paused) != paused && self.plant.core.is_some()
-            }
-        };
-        if alive {
+        let (alive, signals) = self.signals(p);
+        if std::mem::replace(&mut signals.paused, paused) != paused && alive {
             self.trace.life.push((self.now, p, if paused { Life::Paused } else { Life::Resumed }));
         }
     }
 
     /// SIGTERM: the flag its shell checks after each wake-up.
     pub(super) fn terminate(&mut self, p: Process) {
-        match p {
-            Process::Bridge => self.bridge.terminating = self.bridge.core.is_some(),
-            Process::Daemon => self.daemon.terminating = self.daemon.core.is_some(),
-            Process::Plant => self.plant.terminating = self.plant.core.is_some(),
-        }
+        let (alive, signals) = self.signals(p);
+        signals.terminating = alive;
     }
 
     /// A process that got SIGTERM ends, its wake-up done.
     pub(super) fn end_if_terminating(&mut self, p: Process) {
-        let terminating = match p {
-            Process::Bridge => self.bridge.terminating,
-            Process::Daemon => self.daemon.terminating,
-            Process::Plant => self.plant.terminating,
-        };
-        let restart = match p {
-            Process::Bridge => self.bridge.restart,
-            Process::Daemon => self.daemon.restart,
-            Process::Plant => self.plant.restart,
-        };
+        let (_, &mut Signals { terminating, restart, .. }) = self.signals(p);
         if terminating {
             self.stop(p, Life::Terminated);
             if restart {

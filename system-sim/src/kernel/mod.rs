@@ -61,11 +61,17 @@ enum Action {
 /// One process: its core while it lives.
 struct Slot<C> {
     core: Option<C>,
-    paused: bool,
+    signals: Signals,
     /// Busy with its last wake-up until here.
     busy_until: u64,
     /// An arrival on the topic it blocks on woke it.
     notified: bool,
+}
+
+/// What the schedule did to a process that its core does not know.
+#[derive(Default)]
+struct Signals {
+    paused: bool,
     /// SIGTERM came: it ends after its next wake-up (each shell checks its flag once per loop).
     terminating: bool,
     /// Its restart came while it was still on its way out: it starts again once it ended.
@@ -74,13 +80,13 @@ struct Slot<C> {
 
 impl<C> Slot<C> {
     fn empty() -> Self {
-        Self { core: None, paused: false, busy_until: 0, notified: false, terminating: false, restart: false }
+        Self { core: None, signals: Signals::default(), busy_until: 0, notified: false }
     }
 
     /// When it runs next (its core's wake-up `next` on the world's clock), given `now`.
     fn due(&self, next: impl FnOnce(&C) -> u64, now: u64) -> u64 {
         match &self.core {
-            Some(c) if !self.paused => {
+            Some(c) if !self.signals.paused => {
                 let at = if self.notified { now } else { next(c) };
                 at.max(self.busy_until).max(now)
             }
