@@ -202,7 +202,10 @@ pub(super) fn recovery(b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
         }
         // A refused pose gets no command of its own, so the STOPs alone would not show it: none
         // may fall inside the run (after the first of its STOPs, up to the acting command).
-        let first = trace.commands[i - need.max(1)].publish_time_ns;
+        if need == 0 {
+            continue;
+        }
+        let first = trace.commands[i - need].publish_time_ns;
         let refused = trace.daemon_events.iter().find_map(|e| match *e {
             Telemetry::Rejected { frame, at_ns, .. } if at_ns > first && at_ns <= c.publish_time_ns => {
                 Some(frame)

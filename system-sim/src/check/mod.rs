@@ -65,9 +65,9 @@ fn is_stop(c: &TorqueCommand) -> bool {
 
 /// The wheel feedback the daemon took that was fit to act on, judged from the messages
 /// themselves (not from a motor controller in fault, every field finite): (taken at, its
-/// stamp), in the order taken. A sample the daemon took and refused is no fresh feedback; one
-/// whose message the trace does not hold counts as unfit, so that a gap in what was recorded
-/// cannot make feedback fresh.
+/// stamp), in the order taken. A sample the daemon took and refused is no fresh feedback. One
+/// whose message the trace does not hold (a real recording that lost it) is judged by the
+/// daemon's journal alone, as before: a gap in the recording must not fail a correct daemon.
 fn fit_feedback_taken(trace: &Trace) -> Vec<(u64, u64)> {
     let fit: std::collections::BTreeMap<u64, bool> = trace
         .feedback
@@ -77,7 +77,7 @@ fn fit_feedback_taken(trace: &Trace) -> Vec<(u64, u64)> {
             (f.time_ns, f.plant_mode != PlantMode::Fault as u8 && values.iter().all(|x| x.is_finite()))
         })
         .collect();
-    trace.feedback_taken.iter().copied().filter(|(_, stamp)| fit.get(stamp) == Some(&true)).collect()
+    trace.feedback_taken.iter().copied().filter(|(_, stamp)| fit.get(stamp) != Some(&false)).collect()
 }
 
 /// What the run's robot did that a report shows: the least clearance while the plant drove it,

@@ -89,7 +89,7 @@ impl Kernel<'_> {
             self.stop(p, Life::Terminated);
             if restart {
                 // The supervisor sees the exit, then starts it: the next nanosecond.
-                let at = self.now + 1;
+                let at = self.trace.life.last().map_or(self.now, |(t, _, _)| *t) + 1;
                 let i = self.actions.partition_point(|(t, _)| *t <= at);
                 self.actions.insert(i.max(self.next_action), (at, super::Action::Start(p)));
             }
@@ -99,6 +99,8 @@ impl Kernel<'_> {
     /// A process's end: with `Terminated` its own way out first (SIGTERM), with `Killed` none.
     pub(super) fn stop(&mut self, p: Process, how: Life) {
         let now = self.now;
+        // It is gone once its last wake-up and its way out are done.
+        let mut ended = now;
         let graceful = how == Life::Terminated;
         match p {
             Process::Bridge => {
@@ -130,6 +132,7 @@ impl Kernel<'_> {
                     return;
                 }
                 if graceful {
+                    ended = now.max(self.daemon.busy_until);
                     self.wake_daemon(true);
                 }
                 self.daemon = Slot::empty();
@@ -147,7 +150,7 @@ impl Kernel<'_> {
                 self.plant = Slot::empty();
             }
         }
-        self.trace.life.push((now, p, how));
+        self.trace.life.push((ended, p, how));
     }
 
     pub(super) fn record_bridge_run(&mut self, core: &BridgeCore) {
@@ -184,6 +187,8 @@ impl Kernel<'_> {
             self.stop(p, Life::Terminated);
         }
         self.coasted_to(self.now);
+        // In time order (a daemon's end is stamped after its last step; stable for one instant).
+        self.trace.life.sort_by_key(|(t, _, _)| *t);
         self.trace.end_ns = self.now;
         self.trace.links = vec![
             (LinkName::Pose.name(), self.pose.counts),

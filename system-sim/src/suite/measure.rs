@@ -4,7 +4,7 @@ use ipc_types::messages::{CommandMode, PlantMode, RejectReason, TorqueCommand};
 
 use daemon::events::Telemetry;
 
-use super::{AT_REST, FAULT_AT_NS, Run};
+use super::{AT_REST, Run};
 use crate::check::is_acting;
 
 impl Run {
@@ -13,8 +13,9 @@ impl Run {
     }
 
     /// The instant the fault begins.
+    /// The instant the (first) fault begins.
     pub(super) fn onset(&self) -> u64 {
-        self.at(FAULT_AT_NS)
+        self.at(self.faults[0].at_ns)
     }
 
     pub(super) fn fail<T>(&self, what: impl std::fmt::Display) -> Result<T, String> {

@@ -27,6 +27,10 @@ const AT_REST: f64 = 1e-9;
 
 /// When the faults begin [ns after the run's start]: the robot is driven by then.
 pub const FAULT_AT_NS: u64 = 2_000_000_000;
+/// A SIGTERM lands this long after [`FAULT_AT_NS`]: just after the daemon took the pose of that
+/// instant, so that its next wake-up is the next pose's, a frame later (the worst case of
+/// [`crate::bounds::Bounds::terminated_ns`]), and the bridge's next frame is as far as it gets.
+pub const SIGTERM_AT_NS: u64 = FAULT_AT_NS + 100_000;
 /// The suite's runs [ns].
 pub const DURATION_NS: u64 = 4_000_000_000;
 
@@ -131,15 +135,15 @@ cases! {
     mocap_bridge_sigkill, "mocap-bridge SIGKILL", |_| vec![SimFault::new(Kind::Kill(Process::Bridge), FAULT_AT_NS, None)], judge_bridge_gone;
     mocap_bridge_sigkill_restarted, "mocap-bridge SIGKILL, then restarted", |_| vec![fault(Kind::Kill(Process::Bridge), 100.0)], judge_restart;
     mocap_bridge_sigstop_sigcont, "mocap-bridge SIGSTOP, SIGCONT after 300 ms", |_| vec![fault(Kind::Pause(Process::Bridge), 300.0)], judge_bridge_gone;
-    mocap_bridge_sigterm, "mocap-bridge SIGTERM", |_| vec![SimFault::new(Kind::Terminate(Process::Bridge), FAULT_AT_NS, None)], judge_bridge_sigterm;
+    mocap_bridge_sigterm, "mocap-bridge SIGTERM", |_| vec![SimFault::new(Kind::Terminate(Process::Bridge), SIGTERM_AT_NS, None)], judge_bridge_sigterm;
     daemon_sigkill, "daemon SIGKILL", |_| vec![SimFault::new(Kind::Kill(Process::Daemon), FAULT_AT_NS, None)], judge_daemon_gone;
     daemon_sigkill_restarted, "daemon SIGKILL, then restarted", |_| vec![fault(Kind::Kill(Process::Daemon), 200.0)], judge_daemon_gone;
     daemon_sigstop_sigcont, "daemon SIGSTOP, SIGCONT after 300 ms", |_| vec![fault(Kind::Pause(Process::Daemon), 300.0)], judge_daemon_gone;
-    daemon_sigterm, "daemon SIGTERM", |_| vec![SimFault::new(Kind::Terminate(Process::Daemon), FAULT_AT_NS, None)], judge_daemon_sigterm;
+    daemon_sigterm, "daemon SIGTERM", |_| vec![SimFault::new(Kind::Terminate(Process::Daemon), SIGTERM_AT_NS, None)], judge_daemon_sigterm;
     plant_sigkill, "plant-sim SIGKILL", |_| vec![SimFault::new(Kind::Kill(Process::Plant), FAULT_AT_NS, None)], judge_feedback;
     plant_sigkill_restarted, "plant-sim SIGKILL, then restarted", |_| vec![fault(Kind::Kill(Process::Plant), 200.0)], judge_feedback;
     plant_sigstop_sigcont, "plant-sim SIGSTOP, SIGCONT after 300 ms", |_| vec![fault(Kind::Pause(Process::Plant), 300.0)], judge_feedback;
-    plant_sigterm, "plant-sim SIGTERM", |_| vec![SimFault::new(Kind::Terminate(Process::Plant), FAULT_AT_NS, None)], judge_feedback;
+    plant_sigterm, "plant-sim SIGTERM", |_| vec![SimFault::new(Kind::Terminate(Process::Plant), SIGTERM_AT_NS, None)], judge_feedback;
 }
 
 /// A row as the table prints it.

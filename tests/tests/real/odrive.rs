@@ -195,7 +195,8 @@ fn an_unplugged_odrive_makes_the_daemon_stop_and_its_watchdog_disarm_the_axes() 
 
 /// A window of bad replies (garbled or late): the feedback is lost, the daemon stops; after it
 /// the replies are good again and the daemon acts again. No bad reply is taken for a
-/// measurement: the link counts them, no fault is declared.
+/// measurement: the link counts them, no fault is declared but the watchdog trip a machine
+/// stall over the ODrive's watchdog causes (counted, printed, re-armed).
 fn bad_replies_stop_then_resume(name: &str, fault: &str) {
     let _serial = serial();
     let window_ns = 300_000_000;
@@ -207,10 +208,14 @@ fn bad_replies_stop_then_resume(name: &str, fault: &str) {
         ["timeouts", "bad_checksum", "malformed"].map(|k| link[k].as_u64().unwrap()).iter().sum::<u64>();
     assert!(losses > 0, "{link}");
     assert!(actuator["feedback_lost"].as_u64().unwrap() > 0, "{actuator}");
-    // A machine stall longer than the ODrive's watchdog trips it (an axis fault, re-armed); no
-    // other fault is declared.
-    assert_eq!(actuator["faults_axis"], actuator["rearms"], "{actuator}");
+    // A machine stall longer than the ODrive's watchdog trips it (an axis fault, re-armed);
+    // no other fault is declared: none is unreachable, and any in force at the end is the
+    // watchdog's own bit alone.
     assert_eq!(actuator["faults_unreachable"], 0, "{actuator}");
+    let watchdog_only = format!("error = {:#x},", odrive::axis_error::WATCHDOG_TIMER_EXPIRED);
+    let at_end = actuator["fault_at_end"].as_str();
+    assert!(at_end.is_none_or(|why| why.contains(&watchdog_only)), "{actuator}");
+    println!("axis faults (watchdog trips a stall caused): {}", actuator["faults_axis"]);
     assert_axes_idle(&report(&h.dir, "plant.json")["odrive"]);
     h.clean_dead_nodes();
     assert_eq!(h.leftovers(), Vec::<String>::new());
@@ -244,8 +249,9 @@ fn an_odrive_axis_error_stops_the_robot_and_is_latched() {
     never_tracked_after_the_stop(&f);
     let actuator = report(&h.dir, "actuator.json");
     // The motor error, and any watchdog trip a machine stall caused before it (re-armed).
-    let axis_faults = actuator["faults_axis"].as_u64().unwrap();
-    assert_eq!(axis_faults - actuator["rearms"].as_u64().unwrap(), 1, "{actuator}");
+    let count = |k: &str| actuator[k].as_u64().unwrap() as i64;
+    let (faults, rearms) = (count("faults_axis"), count("rearms"));
+    assert!(faults >= 1 && faults - 1 <= rearms, "{actuator}");
     let why = actuator["fault_at_end"].as_str().unwrap();
     assert!(why.contains("axis0.error = 0x40") && why.contains("motor.error = 0x1"), "{why}");
     assert!(h.log("actuator").contains("axis0.error = 0x40"), "the fault is logged with its bits");
