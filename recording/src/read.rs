@@ -74,6 +74,7 @@ impl Recording {
                 }
             }
         }
+        let mut footer = false;
         for record in
             LinearReader::new_with_options(&bytes, lenient).with_context(|| format!("{}", path.display()))?
         {
@@ -81,9 +82,15 @@ impl Recording {
                 Ok(Record::Metadata(m)) => {
                     recording.metadata.insert(m.name, m.metadata);
                 }
+                Ok(Record::Footer(_)) => footer = true,
                 Ok(_) => {}
                 Err(_) => break,
             }
+        }
+        // Cut between two records (the kill came after a whole chunk was written): every record
+        // reads, but the file has no footer, so its writer did not finish it.
+        if !footer && recording.truncated.is_none() {
+            recording.truncated = Some("no footer: the file ends before its writer finished it".into());
         }
         Ok(recording)
     }
@@ -182,4 +189,34 @@ pub fn number(message: &Value, field: &str) -> f64 {
 /// An integer field (stamps, counters, codes); 0 if absent.
 pub fn integer(message: &Value, field: &str) -> u64 {
     message.get(field).and_then(Value::as_u64).unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A writer killed right after a whole chunk reached the file leaves every record readable
+    /// and no footer: read, and reported as cut. The same file finished is not.
+    #[test]
+    fn a_file_cut_between_two_records_is_cut_and_a_finished_one_is_not() {
+        let dir = std::env::temp_dir().join(format!("recording-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (path, cut) = (dir.join("run.mcap"), dir.join("cut.mcap"));
+        let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        let mut w = mcap::Writer::new(file).unwrap();
+        let channel = w.add_channel(0, "/t", JSON, &BTreeMap::new()).unwrap();
+        let header =
+            mcap::records::MessageHeader { channel_id: channel, sequence: 1, log_time: 1, publish_time: 1 };
+        w.write_to_known_channel(&header, b"{}").unwrap();
+        w.flush().unwrap();
+        std::fs::copy(&path, &cut).unwrap();
+        w.finish().unwrap();
+        drop(w);
+
+        assert_eq!(Recording::open(&path).unwrap().truncated, None);
+        let r = Recording::open(&cut).unwrap();
+        assert!(r.truncated.is_some(), "{r:?}");
+        assert_eq!(r.channels["/t"].messages.len(), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -266,7 +266,8 @@ pub(super) fn judge_daemon_sigterm(r: &Run) -> Result<Row, String> {
         fault: r.fault,
         bound: Some((r.b.terminated_ns(), "signal")),
         simulated_ns: Some(reaction),
-        outcome: "STOP (shutdown) after its next wake-up (the next pose), no command after it, at rest".into(),
+        outcome: "STOP (shutdown) after its next wake-up (the next pose), no command after it, at rest"
+            .into(),
     })
 }
 
