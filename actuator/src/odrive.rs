@@ -43,7 +43,8 @@ fn prop(axis: u8, path: &str) -> String {
 
 /// Health checks per wheel, one per read: the error bits, then the state.
 const HEALTH_CHECKS: usize = 2;
-const HEALTH: [[&str; HEALTH_CHECKS]; 2] =
+/// The health properties of each axis (0, 1): its error bits and its state.
+pub const HEALTH: [[&str; HEALTH_CHECKS]; 2] =
     [["axis0.error", "axis0.current_state"], ["axis1.error", "axis1.current_state"]];
 
 impl<L: Link> OdriveController<L> {

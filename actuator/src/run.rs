@@ -42,6 +42,22 @@ pub struct ActuatorSummary {
     pub deactivated: bool,
 }
 
+impl ActuatorSummary {
+    /// What `core` counted and measured; `commands_from_unpaired`: what the transport refused.
+    pub fn record(&mut self, core: &ActuatorCore, commands_from_unpaired: u64) {
+        let g = core.gate().counts();
+        let l = &core.latencies;
+        (self.commands_accepted, self.commands_rejected, self.watchdog_trips, self.track_expiries) =
+            (g.commands_accepted, g.commands_rejected, g.watchdog_trips, g.track_expiries);
+        self.commands_from_unpaired = commands_from_unpaired;
+        self.counts = core.counts.clone();
+        self.publish_to_arrival = l.publish_to_arrival.summary();
+        self.command_to_written = l.command_to_written.summary();
+        self.read = l.read.summary();
+        self.request_to_published = l.request_to_published.summary();
+    }
+}
+
 /// Runs until `shutdown`; the motors are armed first and disarmed on every way out.
 pub fn run(
     scenario: &Scenario,
@@ -110,17 +126,7 @@ impl Armed<'_> {
         }
         let w = core.wheels();
         tracing::info!(wheel_l = w.left, wheel_r = w.right, "actuator stopping");
-        let s = &mut *self.summary;
-        let g = core.gate().counts();
-        let l = &core.latencies;
-        (s.commands_accepted, s.commands_rejected, s.watchdog_trips, s.track_expiries) =
-            (g.commands_accepted, g.commands_rejected, g.watchdog_trips, g.track_expiries);
-        s.commands_from_unpaired = shell.commands.refused();
-        s.counts = core.counts.clone();
-        s.publish_to_arrival = l.publish_to_arrival.summary();
-        s.command_to_written = l.command_to_written.summary();
-        s.read = l.read.summary();
-        s.request_to_published = l.request_to_published.summary();
+        self.summary.record(&core, shell.commands.refused());
         Ok(())
     }
 }

@@ -7,7 +7,7 @@ use actuator::gate::GateParams;
 use controller::safe::backup::full_torque_stop_time;
 use daemon::safety::{Params, command_validity_ns};
 use mocap_bridge::pacing::Pacing;
-use scenario::Scenario;
+use scenario::{Interface, Scenario};
 
 use crate::config::SimConfig;
 use crate::schedule::LinkName;
@@ -21,6 +21,11 @@ pub struct Bounds {
     /// The simulated source's latency, capture to publish [ns].
     pub latency_ns: u64,
     pub tick_ns: u64,
+    /// How often the gate's watchdog is checked: at each tick of the plant, or each cycle of
+    /// the actuator (on every command, else every `idle_cycle_ms`).
+    pub gate_cycle_ns: u64,
+    /// With an ODrive: its own watchdog's timeout [ns].
+    pub drive_watchdog_ns: u64,
     /// A TRACK's validity after its pose's capture [ns].
     pub command_validity_ns: u64,
     /// The longest each link takes [ns].
@@ -41,6 +46,11 @@ impl Bounds {
             frame_ns: pacing.frame_ns(),
             latency_ns: pacing.latency_ns,
             tick_ns: plant_sim::core::tick_ns(s),
+            gate_cycle_ns: match s.hardware.interface {
+                Interface::Sim => plant_sim::core::tick_ns(s),
+                Interface::Odrive => (s.hardware.odrive.idle_cycle_ms * 1e6) as u64,
+            },
+            drive_watchdog_ns: (s.hardware.odrive.watchdog_timeout_ms * 1e6) as u64,
             command_validity_ns: command_validity_ns(s, s.daemon.controller),
             pose_link_ns: cfg.delay(LinkName::Pose).max_ns(),
             command_link_ns: cfg.delay(LinkName::Command).max_ns(),
@@ -93,10 +103,16 @@ impl Bounds {
         self.frame_ns + 1 + self.arrival_stop_ns() + self.step_ns
     }
 
-    /// No valid command reaches the plant: its watchdog trips at the latest this long after the
-    /// last one's arrival (its timeout, at the first tick after).
+    /// No valid command reaches the plant (or the actuator): its watchdog trips at the latest
+    /// this long after the last one's arrival (its timeout, at the first tick or cycle after).
     pub fn watchdog_trip_ns(&self) -> u64 {
-        self.gate.watchdog_ns + self.tick_ns
+        self.gate.watchdog_ns + self.gate_cycle_ns
+    }
+
+    /// An ODrive whose actuator stopped writing holds the last torque at most this long after
+    /// the last write (each feeds its watchdog): its timeout, at its first tick after.
+    pub fn drive_hold_ns(&self) -> u64 {
+        self.drive_watchdog_ns + self.tick_ns
     }
 
     /// The valid poses (each answered with a recovering STOP but the last) before the daemon acts
@@ -155,5 +171,18 @@ mod tests {
         // SIGTERM: the next frame, and its step (and the link, for the end of the stream)
         assert_eq!(b.terminated_ns(), 3_030_304 + 10_000);
         assert_eq!(b.stream_end_ns(), 3_030_304 + 50_000 + 10_000);
+    }
+
+    /// The same with the wheels behind an ODrive (`scenarios/odrive-emulated.toml`).
+    #[test]
+    fn the_odrive_scenarios_bounds_are_the_ones_its_file_gives() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/odrive-emulated.toml");
+        let b = Bounds::of(&Scenario::load(path).unwrap(), &SimConfig::default());
+        // the actuator's gate: watchdog_timeout_ms = 50 (the plant's), checked every cycle of
+        // idle_cycle_ms = 5 at the latest
+        assert_eq!(b.watchdog_trip_ns(), 55_000_000);
+        // the ODrive's watchdog_timeout_ms = 100, at the next tick of plant.rate_hz = 1000
+        assert_eq!(b.drive_hold_ns(), 101_000_000);
+        assert_eq!(b.feedback_stop_ns(), 20_000_001);
     }
 }

@@ -69,6 +69,7 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             let faults = schedule::parse(&faults)?;
+            schedule::check(&faults, s.hardware.interface)?;
             let cfg = SimConfig { seed, duration_ns: (duration * 1e9) as u64, ..SimConfig::default() };
             let started = std::time::Instant::now();
             let trace = kernel::run(&s, &cfg, &faults);
@@ -118,7 +119,7 @@ fn main() -> anyhow::Result<()> {
                 return Ok(());
             }
             let started = std::time::Instant::now();
-            let failures = vopr::run_many(&s, seed, count);
+            let failures = vopr::run_many(&s, &scenario.display().to_string(), seed, count);
             println!("{count} schedules in {:.1} s", started.elapsed().as_secs_f64());
             for f in &failures {
                 println!("seed {}: {} | {}", f.seed, f.faults, f.command);

@@ -1,8 +1,9 @@
 //! A simulated run's directory, as a real run leaves it: the daemon's files (`commands.csv`,
 //! the missed deadlines, the rejected poses), each process's report (`daemon.json`,
-//! `plant.json`, `mocap.json`), the frames the faults touched (`faults.csv`), `summary.json`,
-//! the recording (`run.mcap`, through the `recording` crate: Foxglove, the CSV export and
-//! the plots read it as a real one) and the plots rendered from it.
+//! `plant.json`, `mocap.json`; with an ODrive `actuator.json` and `actuator-events.txt`), the
+//! frames the faults touched (`faults.csv`), `summary.json`, the recording (`run.mcap`, through
+//! the `recording` crate: Foxglove, the CSV export and the plots read it as a real one) and the
+//! plots rendered from it.
 
 use std::path::Path;
 
@@ -50,8 +51,22 @@ pub fn write(
     daemon["status_published"] = json!(trace.daemon_snapshots.len());
     daemon["final_stop_reason"] = json!(StopReason::from_u8(last.stop_reason).map_or("?", StopReason::name));
     json("daemon.json", daemon.clone())?;
-    let plant = trace.plant_ends.last().map(serde_json::to_value).transpose()?.unwrap_or_default();
+    // The plant's report, or the ODrive emulator's and the actuator's.
+    let plant = match &trace.odrive_end {
+        Some(e) => serde_json::to_value(e)?,
+        None => trace.plant_ends.last().map(serde_json::to_value).transpose()?.unwrap_or_default(),
+    };
     json("plant.json", plant.clone())?;
+    let actuator = trace.actuator_ends.last().map(serde_json::to_value).transpose()?;
+    if let Some(a) = &actuator {
+        json("actuator.json", a.clone())?;
+        // What its shell would log beyond the gate: faults, re-arms, a failed start.
+        let log: String =
+            trace.actuator_events.iter().map(|(t, e)| format!("{:.9} {e}\n", *t as f64 * 1e-9)).collect();
+        std::fs::write(dir.join("actuator-events.txt"), log).context("writing actuator-events.txt")?;
+    }
+    // The counts of the gate the daemon's commands met: the plant's or the actuator's.
+    let gate = actuator.as_ref().unwrap_or(&plant);
     let mocap =
         trace.bridge_runs.last().map(|r| serde_json::to_value(&r.summary)).transpose()?.unwrap_or_default();
     json("mocap.json", mocap.clone())?;
@@ -73,14 +88,15 @@ pub fn write(
             "final_rho_m": final_rho,
             "min_obstacle_clearance_m": clearance.driven_m,
             "min_clearance_coasting_m": clearance.coasting_m,
+            "min_clearance_held_m": clearance.held_m,
             "deadline_misses": daemon["deadline_misses"],
             "stop_events": daemon["stop_events"],
             "rejected_poses": daemon["poses_rejected"],
             "overruns": daemon["overruns"],
             "commands_published": trace.commands.len(),
             "poses_accepted": daemon["poses_accepted"],
-            "plant_watchdog_trips": plant["watchdog_trips"],
-            "plant_commands_rejected": plant["commands_rejected"],
+            "plant_watchdog_trips": gate["watchdog_trips"],
+            "plant_commands_rejected": gate["commands_rejected"],
             "frames_published": trace.poses.len(),
             "frames_skipped_late": mocap["frames_skipped_late"],
             "daemon_final_stop_reason": daemon["final_stop_reason"],

@@ -16,18 +16,35 @@
 
 use std::fmt;
 
-use scenario::FaultKind;
+use scenario::{FaultKind, FaultSite, Interface};
 
 /// The processes of the simulated system, by the names their binaries have.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Process {
     Bridge,
     Daemon,
+    /// The simulated robot (`hardware.interface = "sim"`).
     Plant,
+    /// The actuator driving an ODrive (`hardware.interface = "odrive"`), the emulator's device
+    /// model behind it.
+    Actuator,
 }
 
 impl Process {
-    pub const ALL: [Process; 3] = [Process::Bridge, Process::Daemon, Process::Plant];
+    pub const ALL: [Process; 4] = [Process::Bridge, Process::Daemon, Process::Plant, Process::Actuator];
+
+    /// The process behind the commands and the wheel feedback under `interface`.
+    pub fn motors(interface: Interface) -> Self {
+        match interface {
+            Interface::Sim => Process::Plant,
+            Interface::Odrive => Process::Actuator,
+        }
+    }
+
+    /// The processes of a system under `interface`.
+    pub fn of(interface: Interface) -> [Process; 3] {
+        [Process::Bridge, Process::Daemon, Process::motors(interface)]
+    }
 
     /// The name of its node (and binary).
     pub fn name(self) -> &'static str {
@@ -35,6 +52,7 @@ impl Process {
             Process::Bridge => ipc_types::nodes::MOCAP_BRIDGE,
             Process::Daemon => ipc_types::nodes::DAEMON,
             Process::Plant => ipc_types::nodes::PLANT_SIM,
+            Process::Actuator => ipc_types::nodes::ACTUATOR,
         }
     }
 
@@ -163,6 +181,43 @@ const LIE: &str = "lie";
 
 fn scenario_kind(name: &str) -> Option<FaultKind> {
     FaultKind::ALL.into_iter().find(|k| k.name() == name)
+}
+
+/// Refuses a schedule that names a process the scenario's system does not have, or a fault
+/// the kernel does not model, naming the fault and the key.
+pub fn check(faults: &[SimFault], interface: Interface) -> Result<(), ParseError> {
+    for f in faults {
+        if let Kind::Scenario(k) = f.kind {
+            let carried = match k.site() {
+                FaultSite::Plant => interface == Interface::Sim,
+                FaultSite::OdriveEmulator => false,
+                FaultSite::MocapBridge => true,
+            };
+            if !carried {
+                return Err(ParseError(format!(
+                    "--faults: `{f}`: nothing carries out `{}` here (the feedback faults are the \
+                     simulated plant's; the `odrive-*` faults run on the real emulator only)",
+                    k.name()
+                )));
+            }
+        }
+        let (Kind::Pause(p) | Kind::Kill(p) | Kind::Terminate(p)) = f.kind else { continue };
+        if !Process::of(interface).contains(&p) {
+            let names: Vec<&str> = Process::of(interface).iter().map(|p| p.name()).collect();
+            return Err(ParseError(format!(
+                "--faults: `{f}`: no process `{}` with hardware.interface = {} (one of {})",
+                p.name(),
+                serde_json::to_string(&interface).unwrap_or_default(),
+                names.join(", ")
+            )));
+        }
+        if f.kind == Kind::Terminate(Process::Actuator) {
+            return Err(ParseError(format!(
+                "--faults: `{f}`: the actuator's SIGTERM (its brake to rest in its shell) is not modelled"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Parses a `--faults` list. Every error names the fault and what in it is wrong.
@@ -305,7 +360,7 @@ mod tests {
     fn bad_faults_are_refused_with_the_key_and_the_value() {
         for (text, want) in [
             ("wobble@1+50", "unknown fault `wobble`"),
-            ("pause:plant@1+50", "no process `plant` (one of mocap-bridge, daemon, plant-sim)"),
+            ("pause:plant@1+50", "no process `plant` (one of mocap-bridge, daemon, plant-sim, actuator)"),
             ("pause@1+50", "`pause` needs a process"),
             ("dropout@-1+50", "the start AT_S must be a finite number >= 0, got -1"),
             ("dropout@x", "the start AT_S `x` is not a number"),
@@ -319,6 +374,39 @@ mod tests {
         ] {
             let e = parse(text).unwrap_err().to_string();
             assert!(e.contains(want) && e.contains(text), "{text}: {e}");
+        }
+    }
+
+    /// A schedule names only the processes of the scenario's system, and no fault the kernel
+    /// does not model.
+    #[test]
+    fn a_process_the_system_does_not_have_is_refused() {
+        for (text, interface, want) in [
+            (
+                "kill:actuator@1",
+                Interface::Sim,
+                "no process `actuator` with hardware.interface = \"sim\" (one of mocap-bridge, daemon, plant-sim)",
+            ),
+            (
+                "pause:plant-sim@1+50",
+                Interface::Odrive,
+                "no process `plant-sim` with hardware.interface = \"odrive\" (one of mocap-bridge, daemon, actuator)",
+            ),
+            (
+                "term:actuator@1",
+                Interface::Odrive,
+                "the actuator's SIGTERM (its brake to rest in its shell) is not modelled",
+            ),
+            ("feedback-stop@1+50", Interface::Odrive, "nothing carries out `feedback-stop` here"),
+            ("odrive-unplug@1+50", Interface::Odrive, "nothing carries out `odrive-unplug` here"),
+        ] {
+            let e = check(&parse(text).unwrap(), interface).unwrap_err().to_string();
+            assert!(e.contains(want) && e.contains(text), "{text}: {e}");
+        }
+        for (text, interface) in
+            [("kill:plant-sim@1", Interface::Sim), ("pause:actuator@1+50,kill:actuator@2", Interface::Odrive)]
+        {
+            assert!(check(&parse(text).unwrap(), interface).is_ok(), "{text}");
         }
     }
 }

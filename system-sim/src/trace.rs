@@ -35,6 +35,22 @@ pub struct BridgeRun {
     pub summary: BridgeSummary,
 }
 
+/// A span of an ODrive's torque while its actuator did not run (paused or dead): the last
+/// torques it was given (zero: coasting), until a newer write, its watchdog's disarm, the
+/// actuator's return, or the run's end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Held {
+    pub from_ns: u64,
+    pub to_ns: u64,
+    /// When the drive's watchdog was last fed (its last write) before the span ended.
+    pub fed_ns: u64,
+    /// Its axes in closed loop (a disarmed drive applies no torque: the robot coasts).
+    pub armed: bool,
+    pub torques: controller::transform::Torques,
+    /// The validity of the TRACK that wrote them (`None`: braking).
+    pub valid_until_ns: Option<u64>,
+}
+
 /// The digest's channels.
 pub mod channel {
     pub const POSE: u8 = 1;
@@ -74,6 +90,13 @@ pub struct Trace {
     /// to.
     pub track_segments: Vec<(u64, u64, u64)>,
     pub plant_ends: Vec<PlantSummary>,
+    /// With an ODrive: the torque it held with no actuator running, what the actuator said
+    /// beyond its gate (faults, re-arms), and each of its runs' counts.
+    pub held: Vec<Held>,
+    pub actuator_events: Vec<(u64, String)>,
+    pub actuator_ends: Vec<actuator::run::ActuatorSummary>,
+    /// With an ODrive: the robot and its drive at the run's end, as the emulator reports them.
+    pub odrive_end: Option<plant_sim::emulator::EmulatorSummary>,
     pub bridge_runs: Vec<BridgeRun>,
     pub life: Vec<(u64, Process, Life)>,
     /// What each link counted, by topic.
@@ -86,6 +109,12 @@ impl Trace {
     /// The process's life events in order.
     pub fn life_of(&self, p: Process) -> impl Iterator<Item = (u64, Life)> + '_ {
         self.life.iter().filter(move |(_, q, _)| *q == p).map(|(t, _, l)| (*t, *l))
+    }
+
+    /// The process behind the commands: the actuator if the run started one, else the plant.
+    pub fn motors(&self) -> Process {
+        let actuator = self.life.iter().any(|(_, p, _)| *p == Process::Actuator);
+        if actuator { Process::Actuator } else { Process::Plant }
     }
 
     /// Whether `p` ran (started, not paused, not dead) at `t_ns`.

@@ -78,7 +78,8 @@ impl Schedule {
             (cfg.delays, cfg.compute_ns, cfg.compute_jitter_ns) = ([Delay::Fixed(0); 4], 0, 0);
         }
         let n = rng.random_range(1..=6);
-        let mut faults: Vec<SimFault> = (0..n).map(|_| draw_fault(&mut rng, ideal)).collect();
+        let processes = Process::of(base.hardware.interface);
+        let mut faults: Vec<SimFault> = (0..n).map(|_| draw_fault(&mut rng, ideal, processes)).collect();
         if let Some(keep) = keep {
             faults =
                 faults.into_iter().enumerate().filter(|(i, _)| keep.contains(i)).map(|(_, f)| f).collect();
@@ -86,27 +87,32 @@ impl Schedule {
         Self { seed, scenario, cfg, faults }
     }
 
-    /// What replays it.
-    pub fn command(&self, keep: Option<&[usize]>) -> String {
+    /// What replays it, drawn on the scenario file `base`.
+    pub fn command(&self, base: &str, keep: Option<&[usize]>) -> String {
         let keep = keep.map_or(String::new(), |k| {
             format!(" --keep {}", k.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(","))
         });
-        format!("cargo run --release -p system-sim -- vopr --seed {}{keep}", self.seed)
+        format!("cargo run --release -p system-sim -- vopr --scenario {base} --seed {}{keep}", self.seed)
     }
 }
 
 /// One fault; in the ideal model none that slows a link or a step.
-fn draw_fault(rng: &mut StdRng, ideal: bool) -> SimFault {
+fn draw_fault(rng: &mut StdRng, ideal: bool, processes: [Process; 3]) -> SimFault {
     let at_ns = rng.random_range(FAULTS_FROM_NS..FAULTS_UNTIL_NS);
     let ms = |rng: &mut StdRng, lo: u64, hi: u64| rng.random_range(lo..=hi) * 1_000_000;
-    let process = |rng: &mut StdRng| Process::ALL[rng.random_range(0..Process::ALL.len())];
+    let process = |rng: &mut StdRng| processes[rng.random_range(0..processes.len())];
     let link = |rng: &mut StdRng| LinkName::ALL[rng.random_range(0..LinkName::ALL.len())];
     let kinds = if ideal { [0, 1, 2, 3, 4, 7].as_slice() } else { [0, 1, 2, 3, 4, 5, 6, 7].as_slice() };
     match kinds[rng.random_range(0..kinds.len())] {
         0 | 1 => {
             let kinds: Vec<FaultKind> = FaultKind::ALL
                 .into_iter()
-                .filter(|k| k.site() != scenario::FaultSite::OdriveEmulator)
+                .filter(|k| match k.site() {
+                    scenario::FaultSite::MocapBridge => true,
+                    // The feedback faults are the simulated plant's.
+                    scenario::FaultSite::Plant => processes.contains(&Process::Plant),
+                    scenario::FaultSite::OdriveEmulator => false,
+                })
                 .collect();
             let kind = kinds[rng.random_range(0..kinds.len())];
             let value = match kind {
@@ -120,7 +126,14 @@ fn draw_fault(rng: &mut StdRng, ideal: bool) -> SimFault {
         }
         2 => SimFault::new(Kind::Pause(process(rng)), at_ns, Some(ms(rng, 0, 300))),
         3 => SimFault::new(Kind::Kill(process(rng)), at_ns, Some(ms(rng, 20, 500))),
-        4 => SimFault::new(Kind::Terminate(process(rng)), at_ns, Some(ms(rng, 20, 500))),
+        4 => {
+            // The actuator's SIGTERM is not modelled (`schedule::check`): a kill instead.
+            let kind = match process(rng) {
+                Process::Actuator => Kind::Kill(Process::Actuator),
+                p => Kind::Terminate(p),
+            };
+            SimFault::new(kind, at_ns, Some(ms(rng, 20, 500)))
+        }
         5 => {
             let l = link(rng);
             if rng.random_bool(0.5) {
@@ -208,8 +221,9 @@ pub struct Failure {
     pub command: String,
 }
 
-/// Runs `count` schedules from `first_seed` on all cores; the failures, shrunk.
-pub fn run_many(base: &Scenario, first_seed: u64, count: u64) -> Vec<Failure> {
+/// Runs `count` schedules from `first_seed` on all cores, drawn on `base` (from the file
+/// `base_file`, for the replay's command); the failures, shrunk.
+pub fn run_many(base: &Scenario, base_file: &str, first_seed: u64, count: u64) -> Vec<Failure> {
     let failed: Vec<u64> = (0..count)
         .into_par_iter()
         .map(|i| first_seed.wrapping_add(i))
@@ -224,7 +238,7 @@ pub fn run_many(base: &Scenario, first_seed: u64, count: u64) -> Vec<Failure> {
                 seed,
                 faults: to_text(&s.faults),
                 violations: judge(&s),
-                command: s.command(Some(&keep)),
+                command: s.command(base_file, Some(&keep)),
                 keep,
             }
         })

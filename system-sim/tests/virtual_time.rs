@@ -2,8 +2,12 @@
 //! replayed bit for bit, the fault table of `docs/faults.md` as the suite gives it, and the
 //! random schedules.
 
-use system_sim::suite::{assert_case, scenario};
+use system_sim::suite::{assert_case, odrive_scenario, scenario};
 use system_sim::{config::SimConfig, kernel, schedule, suite, vopr};
+
+/// The scenario files the cases and the schedules are drawn on, as a replay names them.
+const SCENARIO: &str = "scenarios/paper-experiment.toml";
+const ODRIVE_SCENARIO: &str = "scenarios/odrive-emulated.toml";
 
 macro_rules! fault_tests {
     ($($name:ident)*) => {$(
@@ -22,6 +26,7 @@ fault_tests! {
     daemon_compute_overrun mocap_bridge_sigkill mocap_bridge_sigkill_restarted mocap_bridge_sigstop_sigcont
     mocap_bridge_sigterm daemon_sigkill daemon_sigkill_restarted daemon_sigstop_sigcont daemon_sigterm
     plant_sigkill plant_sigkill_restarted plant_sigstop_sigcont plant_sigterm
+    actuator_sigkill actuator_sigkill_restarted actuator_sigstop_sigcont
 }
 
 #[test]
@@ -80,14 +85,21 @@ fn commit_seed() -> u64 {
     })
 }
 
+/// One in this many of the schedules runs with an ODrive behind the actuator.
+const ODRIVE_ONE_IN: u64 = 5;
+
 #[test]
 fn ten_thousand_random_schedules_break_no_invariant() {
     let count: u64 = std::env::var("VOPR_COUNT").map_or(10_000, |c| c.parse().expect("VOPR_COUNT"));
     let seed = commit_seed();
     let started = std::time::Instant::now();
-    let failures = vopr::run_many(&scenario(), seed, count);
+    let with_odrive = count / ODRIVE_ONE_IN;
+    let mut failures = vopr::run_many(&scenario(), SCENARIO, seed, count - with_odrive);
+    // The seeds after the plant's, so that no schedule is drawn twice on the two systems.
+    let after = seed.wrapping_add(count - with_odrive);
+    failures.extend(vopr::run_many(&odrive_scenario(), ODRIVE_SCENARIO, after, with_odrive));
     println!(
-        "VOPR: {count} schedules of {} s from seed {seed} in {:.1} s",
+        "VOPR: {count} schedules of {} s from seed {seed} ({with_odrive} with an ODrive) in {:.1} s",
         vopr::DURATION_NS as f64 * 1e-9,
         started.elapsed().as_secs_f64()
     );
@@ -102,6 +114,20 @@ fn ten_thousand_random_schedules_break_no_invariant() {
         "{} of {count} schedules failed (above, each with its replay)",
         failures.len()
     );
+}
+
+/// What the generator draws is a schedule the kernel takes: the processes of the system, the
+/// faults something carries out.
+#[test]
+fn every_drawn_schedule_is_one_the_kernel_takes() {
+    for base in [scenario(), odrive_scenario()] {
+        for seed in 0..2_000 {
+            let s = vopr::Schedule::draw(&base, seed, None);
+            if let Err(e) = schedule::check(&s.faults, base.hardware.interface) {
+                panic!("seed {seed}: {e}");
+            }
+        }
+    }
 }
 
 /// The schedules that found real bugs, shrunk: seed, the faults kept, the faults they are (so a
@@ -158,6 +184,8 @@ const CORES: &[&str] = &[
     "daemon/src/events.rs",
     "plant-sim/src/core.rs",
     "plant-sim/src/dynamics.rs",
+    "plant-sim/src/emulator/device.rs",
+    "plant-sim/src/emulator/robot.rs",
     "actuator/src/core.rs",
     "actuator/src/gate.rs",
     "actuator/src/command.rs",

@@ -3,6 +3,8 @@
 //! watchdog, and the properties a host reads and writes. The physics is the caller's: it gives
 //! each axis its encoder and takes the torque the axis produces.
 
+#![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
+
 use std::fmt::Write as _;
 
 use odrive::protocol::{Line, Parsed, Request, encode_reply, parse_request};

@@ -6,15 +6,14 @@
 
 pub mod device;
 pub mod pty;
+pub mod robot;
 mod signal;
 
 use std::collections::VecDeque;
-use std::f64::consts::TAU;
 use std::fmt::Write as _;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use controller::transform::{Torques, wheel_speeds};
 use ipc_types::clock::monotonic_ns;
 use ipc_types::messages::PlantState;
 use ipc_types::nodes;
@@ -23,9 +22,10 @@ use odrive::protocol::{DEVICE_LINE_ENDS, Line, LineReader};
 use scenario::{FaultKind, FaultSite, Scenario};
 use serde::Serialize;
 
-use crate::dynamics::{FinalPose, Plant, State, clearance};
+use crate::dynamics::{FinalPose, State};
 use device::Device;
 use pty::Pty;
+use robot::OdriveRobot;
 
 /// The run's outcome, written to `plant.json` (the fields the run summary reads are the
 /// simulated plant's).
@@ -66,10 +66,8 @@ pub fn run(
         device = %pty.as_ref().expect("open").slave_path.display(),
         "serving an ODrive (firmware 0.5) on a pseudo-terminal"
     );
-    let plant = Plant::new(scenario);
-    let tick_ns = (1e9 / scenario.plant.rate_hz).round() as u64;
+    let tick_ns = crate::core::tick_ns(scenario);
     let reply_ns = (o.emulated_reply_us * 1e3) as u64;
-    let wheels = o.wheels();
     let start_ns = monotonic_ns();
     // The fault schedule, relative to its start: the emulator's own start, or with
     // `faults_on_signal` the first SIGUSR1 (a test starts it once the robot is being driven).
@@ -95,9 +93,7 @@ pub fn run(
         .iter()
         .find(|f| f.kind == FaultKind::OdriveSlow)
         .map_or(0, |f| (f.offset_ms * 1e6) as u64);
-    let mut device = Device::default();
-    let mut state = State::from_initial(&scenario.initial);
-    let mut state_ns = start_ns;
+    let mut robot = OdriveRobot::new(scenario, start_ns, State::from_initial(&scenario.initial));
     let mut summary = EmulatorSummary {
         end: FinalPose::default(),
         min_obstacle_clearance_m: f64::INFINITY,
@@ -113,30 +109,7 @@ pub fn run(
     let mut buf = [0u8; 512];
     let mut garbled = 0u64;
     let mut k = 1u64;
-
-    // The wheels' torques from the axes', and the axes' encoders from the wheels.
-    let wheel_torques = |d: &Device| {
-        let t = |(axis, sign): (u8, f64)| sign * d.axes[axis as usize].torque() * o.gear_ratio;
-        Torques { left: t(wheels[0]), right: t(wheels[1]) }
-    };
-    macro_rules! advance_to {
-        ($to:expr) => {{
-            let to: u64 = $to;
-            if to > state_ns {
-                let dt = (to - state_ns) as f64 * 1e-9;
-                let applied = plant.applied(wheel_torques(&device));
-                state = plant.advance(&state, applied, dt, scenario.timing.max_substep_s);
-                state_ns = to;
-                let w = wheel_speeds(&plant.robot, state.v, state.omega);
-                for ((axis, sign), speed) in wheels.iter().zip([w.left, w.right]) {
-                    let a = &mut device.axes[*axis as usize];
-                    a.vel_estimate = sign * speed * o.gear_ratio / TAU;
-                    a.pos_estimate += a.vel_estimate * dt;
-                }
-            }
-        }};
-    }
-    advance_to!(start_ns + 1);
+    robot.advance_to(start_ns + 1);
 
     while !shutdown.load(Ordering::Relaxed) {
         let tick_at = start_ns + k * tick_ns;
@@ -165,10 +138,11 @@ pub fn run(
         };
         if n > 0 {
             // Up to the request with the old torques, then the request takes effect.
-            advance_to!(now);
+            robot.advance_to(now);
             let slow = if in_fault(FaultKind::OdriveSlow) { slow_ns } else { 0 };
             let garbage = in_fault(FaultKind::OdriveGarbage);
             let dropped = &mut summary.replies_dropped;
+            let device = &mut robot.device;
             reader.push(&buf[..n], |line| {
                 device.handle(line, now, |mut reply| {
                     if garbage {
@@ -203,7 +177,7 @@ pub fn run(
             tracing::warn!("FAULT INJECTION: the ODrive's serial device is unplugged");
         }
         if begun(FaultKind::OdriveError) {
-            let a = &mut device.axes[o.axis_left as usize];
+            let a = &mut robot.device.axes[o.axis_left as usize];
             if a.error & odrive::axis_error::MOTOR_FAILED == 0 {
                 tracing::warn!("FAULT INJECTION: the left axis fails (motor error)");
                 a.motor_error = 0x1; // MOTOR_ERROR_PHASE_RESISTANCE_OUT_OF_RANGE
@@ -216,20 +190,17 @@ pub fn run(
         if now > tick_at + tick_ns {
             k = (now - start_ns) / tick_ns; // held up: no catching up in a burst
         }
-        advance_to!(start_ns + k * tick_ns);
+        let (truth_now, disarmed) = robot.tick(start_ns + k * tick_ns);
         k += 1;
-        summary.ticks += 1;
-        let expired = device.counters.watchdog_expiries;
-        device.check_watchdogs(state_ns);
-        for _ in expired..device.counters.watchdog_expiries {
+        for _ in 0..disarmed {
             tracing::warn!("the ODrive's watchdog disarmed an axis (its host was silent too long)");
         }
-        summary.min_obstacle_clearance_m =
-            summary.min_obstacle_clearance_m.min(clearance(&scenario.obstacles, &state));
-        truth.send(&crate::dynamics::truth(summary.ticks, state_ns, &state))?;
+        truth.send(&truth_now)?;
     }
-    summary.end = FinalPose::of(&scenario.goal, &state);
-    summary.odrive = device;
+    summary.end = FinalPose::of(&scenario.goal, &robot.state().0);
+    summary.ticks = robot.ticks();
+    summary.min_obstacle_clearance_m = robot.min_obstacle_clearance_m;
+    summary.odrive = robot.device;
     if let Some(t0) = faults_from {
         summary.fault_windows_ns = faults.iter().map(|&(a, b, k)| (t0 + a, t0 + b, k.name())).collect();
     }

@@ -23,6 +23,10 @@ pub(super) fn validity(s: &Scenario, trace: &Trace, v: &mut Vec<Violation>) {
         }
     }
     let max_age = (s.plant.command_max_age_ms * 1e6) as u64;
+    // A segment is `[from, to)`. The plant integrates up to `valid_until` and brakes from it
+    // on; the actuator's gate expires a TRACK once `now > valid_until` and brakes then, so its
+    // segment takes in the command's last instant, at which the command is still valid.
+    let last = u64::from(trace.motors() == Process::Actuator);
     let mut next = 0;
     let mut in_force: Option<(u64, u64)> = None;
     for &(from, to, _) in &trace.track_segments {
@@ -41,7 +45,7 @@ pub(super) fn validity(s: &Scenario, trace: &Trace, v: &mut Vec<Violation>) {
                 from,
                 format!("TRACK torque while command {} ({}) was in force", c.seq, c.mode),
             );
-        } else if to > c.valid_until_ns || to > c.publish_time_ns + max_age {
+        } else if to > c.valid_until_ns + last || to > c.publish_time_ns + max_age + last {
             fail(
                 v,
                 "validity",

@@ -114,7 +114,7 @@ pub(super) fn watchdog(b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
         }
     }
     // Every silence longer than the timeout and a tick, while the plant lived, trips it in time.
-    let lives: Vec<(u64, u64)> = plant_lives(trace);
+    let lives: Vec<(u64, u64)> = motors_lives(trace);
     for (i, &a) in arrivals.iter().enumerate() {
         let next = arrivals.get(i + 1).copied().unwrap_or(u64::MAX);
         let Some(&(_, life_end)) = lives.iter().find(|(s, e)| *s <= a && a < *e) else { continue };
@@ -125,12 +125,13 @@ pub(super) fn watchdog(b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
     }
 }
 
-/// The plant's lives: `[start, end)` of each run of it (a pause is part of a life: the gate's
-/// watchdog runs at the tick after it, judged by the silence the pause made).
-fn plant_lives(trace: &Trace) -> Vec<(u64, u64)> {
+/// The lives of the process behind the commands: `[start, end)` of each run of it (a pause is
+/// part of a life: the gate's watchdog runs at the tick after it, judged by the silence the
+/// pause made).
+fn motors_lives(trace: &Trace) -> Vec<(u64, u64)> {
     let mut lives = Vec::new();
     let mut start = None;
-    for (t, l) in trace.life_of(Process::Plant) {
+    for (t, l) in trace.life_of(trace.motors()) {
         match l {
             Life::Started => start = Some(t),
             Life::Killed | Life::Terminated => {
@@ -145,7 +146,7 @@ fn plant_lives(trace: &Trace) -> Vec<(u64, u64)> {
         lives.push((s, trace.end_ns));
     }
     // A pause delays the tick that trips: a paused plant is judged only where it ran.
-    let pauses: Vec<(u64, u64)> = paused_spans(trace, Process::Plant);
+    let pauses: Vec<(u64, u64)> = paused_spans(trace, trace.motors());
     lives
         .into_iter()
         .flat_map(|(s, e)| {

@@ -20,9 +20,10 @@
 //!   valid poses with recovering STOPs;
 //! - **obstacles** (`safe` mode): the robot never enters an obstacle while it moves under the
 //!   plant's control, nor its margin where the pose is measured without noise (the margin is
-//!   what absorbs the noise: `docs/safety.md`); coasting with no plant, and the braking out of
-//!   such a coast, is reported, not judged (nothing verified that motion), and from where a
-//!   coast left it the robot goes no deeper;
+//!   what absorbs the noise: `docs/safety.md`); coasting with no plant, an ODrive holding its
+//!   last torque past its plan with no actuator running (until its own watchdog), and the
+//!   braking out of either, is reported, not judged (nothing verified that motion), and from
+//!   where such motion left it the robot goes no deeper;
 //! - **the end**: the last command of a run whose daemon lives at its end is STOP.
 
 use actuator::gate::GateEvent;
@@ -38,8 +39,8 @@ mod obstacles;
 
 use commands::{feedback_in_force, promises, provenance, validity};
 use deadlines::{daemon_runs_again, feedback_deadline, pose_deadline, recovery, watchdog};
-pub use obstacles::clearance;
 use obstacles::obstacles;
+pub use obstacles::{clearance, unverified_windows};
 
 /// One broken invariant: which, when, and what happened.
 #[derive(Debug, Clone, PartialEq)]
@@ -80,12 +81,15 @@ fn fit_feedback_taken(trace: &Trace) -> Vec<(u64, u64)> {
     trace.feedback_taken.iter().copied().filter(|(_, stamp)| fit.get(stamp) != Some(&false)).collect()
 }
 
-/// What the run's robot did that a report shows: the least clearance while the plant drove it,
-/// and while it coasted with no plant.
+/// What the run's robot did that a report shows: the least clearance while the plant (or the
+/// actuator) drove it, while it coasted with no plant, and while an ODrive held its last torque
+/// with no actuator running (then coasted once its watchdog disarmed it), each up to the rest
+/// that followed.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct Clearance {
     pub driven_m: f64,
     pub coasting_m: f64,
+    pub held_m: f64,
 }
 
 /// Every invariant of the module's documentation on `trace`.

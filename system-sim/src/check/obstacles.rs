@@ -8,50 +8,92 @@ use crate::bounds::Bounds;
 use crate::schedule::Process;
 use crate::trace::{Life, Trace};
 
+/// Slower than this [m/s, rad/s] is at rest: well above what an ODrive's encoder reply shows
+/// (six decimals of turns/s: about 2e-7 m/s and 3e-6 rad/s on these robots), so that a robot
+/// its actuator braked as far as it can see is at rest; the simulated plant brakes to zero.
+const AT_REST: f64 = 1e-5;
+
 /// Whether a true state moves.
 fn moving(t: &PlantState) -> bool {
-    t.v.abs() > 1e-9 || t.omega.abs() > 1e-9
+    t.v.abs() > AT_REST || t.omega.abs() > AT_REST
 }
 
 fn clearance_of(s: &Scenario, t: &PlantState) -> f64 {
     s.obstacles.iter().map(|o| (t.x - o.x_m).hypot(t.y - o.y_m) - o.radius_m).fold(f64::INFINITY, f64::min)
 }
 
-/// The true states the safe mode answers for, and those it does not: while the plant was dead
-/// the robot coasted with no torque, and from there until it first rests again its motion is
-/// that coast's, which nothing verified. The driven states come with where the last coast left
-/// the robot (its clearance at rest), if one did.
-fn split_by_coasting<'a>(
-    s: &Scenario,
-    trace: &'a Trace,
-) -> (Vec<(&'a PlantState, f64)>, Vec<&'a PlantState>) {
-    let deaths: Vec<u64> = trace
-        .life_of(Process::Plant)
-        .filter(|(_, l)| matches!(l, Life::Killed | Life::Terminated))
-        .map(|(t, _)| t)
-        .filter(|&t| t < trace.end_ns)
-        .collect();
+/// Where the robot's motion stops being the safe mode's: the plant's deaths (the robot coasts
+/// with no torque), or with an ODrive each instant its actuator did not run when the safe
+/// mode's plan needed it to: past the validity of the TRACK in force, or at once if the drive
+/// was braking or idle (the braking law plans one hold at a time; a coast has no brake).
+fn unverified_from(trace: &Trace) -> Vec<u64> {
+    let mut from: Vec<u64> = match trace.motors() {
+        Process::Actuator => trace
+            .held
+            .iter()
+            .filter_map(|h| match h.valid_until_ns {
+                Some(valid) => (h.to_ns > valid + 1).then_some(h.from_ns.max(valid + 1)),
+                None => Some(h.from_ns),
+            })
+            .collect(),
+        p => trace
+            .life_of(p)
+            .filter(|(_, l)| matches!(l, Life::Killed | Life::Terminated))
+            .map(|(t, _)| t)
+            .collect(),
+    };
+    from.retain(|&t| t < trace.end_ns);
+    from.sort_unstable();
+    from
+}
+
+/// The true states the safe mode answers for, and those it does not: from each instant of
+/// [`unverified_from`] until the robot first rests again, its motion is a coast's or a held
+/// torque's, which nothing verified. The driven states come with where the last such motion
+/// left the robot (its clearance at rest), if one did.
+struct Split<'a> {
+    driven: Vec<(&'a PlantState, f64)>,
+    unverified: Vec<&'a PlantState>,
+    /// Each window of unverified motion: from, and the rest that ended it (`None`: none did).
+    windows: Vec<(u64, Option<u64>)>,
+}
+
+fn split_unverified<'a>(s: &Scenario, trace: &'a Trace) -> Split<'a> {
+    let starts = unverified_from(trace);
     let mut driven = Vec::new();
-    let mut coasted: Vec<&PlantState> = trace.coasting.iter().collect();
-    let mut after_death = false;
+    let mut unverified: Vec<&PlantState> = trace.coasting.iter().collect();
+    let mut windows: Vec<(u64, Option<u64>)> = Vec::new();
+    let mut after_start = false;
     let mut left_at = f64::INFINITY;
-    let mut next_death = deaths.iter().peekable();
+    let mut next_start = starts.iter().peekable();
     for t in &trace.truth {
-        while next_death.peek().is_some_and(|&&d| d <= t.time_ns) {
-            next_death.next();
-            after_death = true;
+        while let Some(&&d) = next_start.peek().filter(|&&&d| d <= t.time_ns) {
+            next_start.next();
+            if !after_start {
+                windows.push((d, None));
+            }
+            after_start = true;
         }
-        if after_death && !moving(t) {
-            after_death = false;
+        if after_start && !moving(t) {
+            after_start = false;
             left_at = clearance_of(s, t);
+            if let Some(w) = windows.last_mut() {
+                w.1 = Some(t.time_ns);
+            }
         }
-        if after_death {
-            coasted.push(t)
+        if after_start {
+            unverified.push(t)
         } else {
             driven.push((t, left_at));
         }
     }
-    (driven, coasted)
+    Split { driven, unverified, windows }
+}
+
+/// The windows of motion nothing verified (a coast, a drive's held torque): from, and the rest
+/// that ended each (`None`: the robot never rested again, so nothing after it is judged).
+pub fn unverified_windows(s: &Scenario, trace: &Trace) -> Vec<(u64, Option<u64>)> {
+    split_unverified(s, trace).windows
 }
 
 /// The least clearance to any obstacle's boundary over `states` that move, and where.
@@ -62,12 +104,17 @@ fn least_clearance<'a>(s: &Scenario, states: impl Iterator<Item = &'a PlantState
         .fold((f64::INFINITY, 0), |a, b| if b.0 < a.0 { b } else { a })
 }
 
-/// The least clearance while driven and while coasting (or braking out of a coast).
+/// The least clearance while driven, and in the motion nothing verified: while coasting with
+/// no plant, or while an ODrive held its torque with no actuator (and the coast after its
+/// watchdog), then braking out of it.
 pub fn clearance(s: &Scenario, trace: &Trace) -> Clearance {
-    let (driven, coasted) = split_by_coasting(s, trace);
+    let Split { driven, unverified, .. } = split_unverified(s, trace);
+    let unverified = least_clearance(s, unverified.into_iter()).0;
+    let odrive = trace.motors() == Process::Actuator;
     Clearance {
         driven_m: least_clearance(s, driven.into_iter().map(|(t, _)| t)).0,
-        coasting_m: least_clearance(s, coasted.into_iter()).0,
+        coasting_m: if odrive { f64::INFINITY } else { unverified },
+        held_m: if odrive { unverified } else { f64::INFINITY },
     }
 }
 
@@ -75,12 +122,17 @@ pub fn clearance(s: &Scenario, trace: &Trace) -> Clearance {
 /// coast left it (the safe mode takes it from there, never deeper). The floor is the margin in
 /// the safe mode's own model (the pose exact, acted on at once: [`Bounds::instant`]), less the
 /// filter's rounding allowance per step (`docs/safety.md`); elsewhere the boundary itself, as
-/// noise and latency eat into the margin by design.
+/// noise and latency eat into the margin by design. An ODrive is never that model: its replies
+/// round the wheel speeds to six decimals of turns/s and it takes torques as f32, a
+/// measurement noise of its own (VOPR found a run with no fault 6 um inside the margin).
 pub(super) fn obstacles(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
-    let exact = s.mocap.position_noise_m == 0.0 && s.mocap.yaw_noise_rad == 0.0 && b.instant();
+    let exact = s.mocap.position_noise_m == 0.0
+        && s.mocap.yaw_noise_rad == 0.0
+        && b.instant()
+        && trace.motors() == Process::Plant;
     let steps = trace.commands.len() as f64;
     let floor = if exact { s.safe.margin_m - controller::safe::filter::ROUNDING_M * steps } else { 0.0 };
-    let (driven, _) = split_by_coasting(s, trace);
+    let driven = split_unverified(s, trace).driven;
     let worst = driven
         .into_iter()
         .filter(|(t, _)| moving(t))
@@ -92,7 +144,7 @@ pub(super) fn obstacles(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Vio
             v,
             "obstacles",
             at,
-            format!("the moving robot came {c:.4} m from an obstacle (allowed {allowed:.4} m)"),
+            format!("the moving robot came {c:.6} m from an obstacle (allowed {allowed:.6} m)"),
         );
     }
 }

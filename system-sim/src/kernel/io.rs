@@ -3,6 +3,7 @@
 use rand::Rng;
 use rand::rngs::StdRng;
 
+use actuator::core::{ActuatorEvent, ActuatorIo};
 use daemon::core::{DaemonIo, TransportCounts};
 use daemon::events::Telemetry;
 use ipc_types::messages::{ActuatorFeedback, Message, MocapPose, PlantState, TorqueCommand};
@@ -112,7 +113,8 @@ impl DaemonIo for DaemonSim<'_> {
     }
 }
 
-pub(super) struct PlantSim<'k> {
+/// The I/O of the process behind the commands: the plant's core, or the actuator's.
+pub(super) struct MotorsSim<'k> {
     pub(super) now: u64,
     pub(super) commands: &'k mut Link<TorqueCommand>,
     pub(super) truth: &'k mut Link<PlantState>,
@@ -121,7 +123,15 @@ pub(super) struct PlantSim<'k> {
     pub(super) trace: &'k mut Trace,
 }
 
-impl PlantIo for PlantSim<'_> {
+impl MotorsSim<'_> {
+    fn send_feedback(&mut self, f: &ActuatorFeedback) {
+        self.feedback.send(self.now, *f, self.rng);
+        self.trace.digest.add(channel::FEEDBACK, self.now, f);
+        self.trace.feedback.push(*f);
+    }
+}
+
+impl PlantIo for MotorsSim<'_> {
     fn now_ns(&mut self) -> u64 {
         self.now
     }
@@ -137,9 +147,7 @@ impl PlantIo for PlantSim<'_> {
         self.trace.truth.push(*s);
     }
     fn feedback(&mut self, f: &ActuatorFeedback) {
-        self.feedback.send(self.now, *f, self.rng);
-        self.trace.digest.add(channel::FEEDBACK, self.now, f);
-        self.trace.feedback.push(*f);
+        self.send_feedback(f);
     }
     fn event(&mut self, e: PlantEvent) {
         match e {
@@ -149,6 +157,27 @@ impl PlantIo for PlantSim<'_> {
                     self.trace.track_segments.push((from_ns, to_ns, drive.valid_until_ns));
                 }
             }
+        }
+    }
+}
+
+impl ActuatorIo for MotorsSim<'_> {
+    fn now_ns(&mut self) -> u64 {
+        self.now
+    }
+    fn next_command(&mut self) -> Option<TorqueCommand> {
+        self.commands.take()
+    }
+    fn commands_from_unpaired(&self) -> u64 {
+        0
+    }
+    fn feedback(&mut self, f: &ActuatorFeedback) {
+        self.send_feedback(f);
+    }
+    fn event(&mut self, e: ActuatorEvent<'_>) {
+        match e {
+            ActuatorEvent::Gate(g) => self.trace.gate_events.push((self.now, g)),
+            e => self.trace.actuator_events.push((self.now, format!("{e:?}"))),
         }
     }
 }

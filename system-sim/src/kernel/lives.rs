@@ -3,6 +3,9 @@
 
 use rand::Rng;
 
+use actuator::core::ActuatorCore;
+use actuator::hardware::MotorController;
+use actuator::run::ActuatorSummary;
 use controller::transform::Torques;
 use daemon::core::DaemonCore;
 use mocap_bridge::core::BridgeCore;
@@ -10,7 +13,7 @@ use plant_sim::core::PlantCore;
 use plant_sim::dynamics::State;
 use scenario::{FaultSite, Scenario};
 
-use super::{BridgeSim, Kernel, Signals, Slot};
+use super::{BridgeSim, Kernel, Signals, Slot, Wired};
 use crate::schedule::{Kind, LinkName, Process, SimFault};
 use crate::trace::{BridgeRun, Life};
 
@@ -56,6 +59,25 @@ impl Kernel<'_> {
                 self.command.subscribe();
                 self.plant = Slot { core: Some(PlantCore::new(&s, now, state)), ..Slot::empty() };
             }
+            Process::Actuator => {
+                let Some(drive) = self.drive.as_mut() else { return };
+                // What a new process writes is no TRACK until its gate says so.
+                drive.written(actuator::command::Drive::IDLE);
+                // As its shell: the motors armed first (a dead host's watchdog error cleared),
+                // then its transport (the supervisor takes its publisher for its readiness).
+                let armed = self.wired_now().activate();
+                self.trace.life.push((now, p, Life::Started));
+                if let Err(e) = armed {
+                    // Its shell exits on this before its loop.
+                    self.trace.actuator_events.push((now, format!("activation failed: {e}")));
+                    self.trace.life.push((now, p, Life::Terminated));
+                    return;
+                }
+                self.command.subscribe();
+                self.actuator = Slot { core: Some(ActuatorCore::new(self.scenario, now)), ..Slot::empty() };
+                self.observe_drive();
+                return;
+            }
         }
         self.trace.life.push((now, p, Life::Started));
     }
@@ -66,6 +88,7 @@ impl Kernel<'_> {
             Process::Bridge => (self.bridge.core.is_some(), &mut self.bridge.signals),
             Process::Daemon => (self.daemon.core.is_some(), &mut self.daemon.signals),
             Process::Plant => (self.plant.core.is_some(), &mut self.plant.signals),
+            Process::Actuator => (self.actuator.core.is_some(), &mut self.actuator.signals),
         }
     }
 
@@ -73,6 +96,7 @@ impl Kernel<'_> {
         let (alive, signals) = self.signals(p);
         if std::mem::replace(&mut signals.paused, paused) != paused && alive {
             self.trace.life.push((self.now, p, if paused { Life::Paused } else { Life::Resumed }));
+            self.observe_drive();
         }
     }
 
@@ -149,8 +173,37 @@ impl Kernel<'_> {
                 self.command.unsubscribe();
                 self.plant = Slot::empty();
             }
+            Process::Actuator => {
+                let Some(core) = self.actuator.core.take() else { return };
+                let mut end = ActuatorSummary::default();
+                end.record(&core, 0);
+                if let Some(drive) = self.drive.as_mut() {
+                    drive.written(actuator::command::Drive::IDLE);
+                }
+                let mut hw = self.wired_now();
+                end.hardware = hw.report();
+                // The run's end (the actuator's own SIGTERM is not modelled): disarmed.
+                end.deactivated = graceful && hw.deactivate().is_ok();
+                self.trace.actuator_ends.push(end);
+                self.command.unsubscribe();
+                self.actuator = Slot::empty();
+                self.trace.life.push((ended, p, how));
+                self.observe_drive();
+                return;
+            }
         }
         self.trace.life.push((ended, p, how));
+    }
+
+    /// The ODrive as a motor controller now.
+    pub(super) fn wired_now(&mut self) -> Wired<'_> {
+        let drive = self.drive.as_mut().expect("an actuator has an ODrive");
+        Wired {
+            robot: &mut drive.robot,
+            now: self.now,
+            config: &self.scenario.hardware.odrive,
+            torque_limit_nm: self.scenario.actuator.torque_limit_nm,
+        }
     }
 
     pub(super) fn record_bridge_run(&mut self, core: &BridgeCore) {
@@ -182,11 +235,19 @@ impl Kernel<'_> {
     /// The run's end: the daemon's, the bridge's and the plant's own ways out (SIGTERM), as
     /// the supervisor stops them.
     pub(super) fn finish(&mut self) {
-        for p in [Process::Bridge, Process::Daemon, Process::Plant] {
+        for p in Process::of(self.scenario.hardware.interface) {
             self.set_paused(p, false);
             self.stop(p, Life::Terminated);
         }
-        self.coasted_to(self.now);
+        match self.drive.as_mut() {
+            Some(d) => {
+                d.close(self.now, &mut self.trace);
+                self.trace.odrive_end = Some(d.summary(self.scenario));
+            }
+            None => {
+                self.coasted_to(self.now);
+            }
+        }
         // In time order (a daemon's end is stamped after its last step; stable for one instant).
         self.trace.life.sort_by_key(|(t, _, _)| *t);
         self.trace.end_ns = self.now;

@@ -1,22 +1,27 @@
 //! The discrete-event loop: the bridge's, daemon's and plant's cores in one thread, in virtual
-//! nanoseconds, over links that behave as iceoryx2 does here ([`crate::link`]).
+//! nanoseconds, over links that behave as iceoryx2 does here ([`crate::link`]). Where the
+//! scenario's wheels are behind an ODrive, the actuator's core takes the plant's place, driving
+//! the emulator's device model and robot ([`odrive`]).
 //!
 //! Each instant, in this order: the schedule's actions due (a pause, a death, a start), the
 //! samples that arrive (an arrival wakes the process that blocks on that topic: the daemon on
-//! poses, the plant on commands), then every process whose wake-up is due, in a fixed order
-//! (bridge, daemon, plant), then a lying writer if one is at work. A process is due when its
-//! core's next wake-up has come or an arrival woke it, and it is not still busy with its last
-//! wake-up (the daemon's control steps take time: [`crate::config::SimConfig::compute_ns`]).
+//! poses, the plant or the actuator on commands), then every process whose wake-up is due, in
+//! a fixed order (the ODrive's tick, bridge, daemon, plant or actuator), then a lying writer if
+//! one is at work. A process is due when its core's next wake-up has come or an arrival woke
+//! it, and it is not still busy with its last wake-up (the daemon's control steps take time:
+//! [`crate::config::SimConfig::compute_ns`]).
 //! SIGTERM sets a process's flag; it takes its own way out after its next wake-up, as each
 //! shell checks the flag once per loop (a paused one only once it is resumed).
 //! A paused process runs nothing while its buffers fill and overflow as they would; a dead one
 //! has no buffers; a started one gets its topics' history. While the plant is dead the robot
-//! coasts (no motor torque). Everything random comes from one generator seeded by the run's
+//! coasts (no motor torque); an ODrive keeps its last torque until its own watchdog.
+//! Everything random comes from one generator seeded by the run's
 //! seed, so a run is a function of (binary, scenario, schedule, configuration).
 
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 
+use actuator::core::ActuatorCore;
 use daemon::core::DaemonCore;
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, MocapPose, PlantState, TorqueCommand};
 use mocap_bridge::core::BridgeCore;
@@ -31,8 +36,10 @@ use crate::trace::{Life, Trace, channel};
 
 mod io;
 mod lives;
+mod odrive;
 
-use io::{BridgeSim, DaemonSim, PlantSim, link};
+use io::{BridgeSim, DaemonSim, MotorsSim, link};
+use odrive::{OdriveSim, Wired};
 
 /// A command mode no command has.
 const NO_MODE: u8 = 7;
@@ -41,7 +48,11 @@ const NO_MODE: u8 = 7;
 const WAKES_PER_INSTANT: u32 = 10_000;
 
 /// Runs `scenario` under `faults` for the configured time; returns what happened.
+/// The schedule must be one the scenario's system takes ([`crate::schedule::check`]).
 pub fn run(scenario: &Scenario, cfg: &SimConfig, faults: &[SimFault]) -> Trace {
+    if let Err(e) = crate::schedule::check(faults, scenario.hardware.interface) {
+        panic!("{e}");
+    }
     let mut k = Kernel::new(scenario, cfg, faults);
     k.run();
     k.trace
@@ -114,6 +125,9 @@ struct Kernel<'a> {
     bridge: Slot<BridgeCore>,
     daemon: Slot<DaemonCore>,
     plant: Slot<PlantCore>,
+    actuator: Slot<ActuatorCore>,
+    /// With an ODrive: the robot and its drive, whatever the actuator does.
+    drive: Option<OdriveSim>,
     /// The robot while no plant integrates it.
     coast: (State, u64),
     physics: Plant,
@@ -127,8 +141,9 @@ struct Kernel<'a> {
 impl<'a> Kernel<'a> {
     fn new(scenario: &'a Scenario, cfg: &'a SimConfig, faults: &'a [SimFault]) -> Self {
         let t0 = cfg.start_ns;
+        let interface = scenario.hardware.interface;
         let mut actions: Vec<(u64, Action)> =
-            [Process::Plant, Process::Daemon, Process::Bridge].map(|p| (t0, Action::Start(p))).into();
+            Process::of(interface).into_iter().rev().map(|p| (t0, Action::Start(p))).collect();
         for f in faults {
             let (at, end) = (t0 + f.at_ns, f.for_ns.map(|d| t0 + f.at_ns + d));
             match f.kind {
@@ -169,6 +184,8 @@ impl<'a> Kernel<'a> {
             bridge: Slot::empty(),
             daemon: Slot::empty(),
             plant: Slot::empty(),
+            actuator: Slot::empty(),
+            drive: (interface == scenario::Interface::Odrive).then(|| OdriveSim::new(scenario, t0)),
             coast: (State::from_initial(&scenario.initial), t0),
             physics: Plant::new(scenario),
             liar: None,
@@ -220,8 +237,13 @@ impl<'a> Kernel<'a> {
         let bridge = self.bridge.due(|c| (c.next_wakeup_ns() as i64 - offset) as u64, now);
         let daemon = self.daemon.due(DaemonCore::next_wakeup_ns, now);
         let plant = self.plant.due(PlantCore::next_wakeup_ns, now);
+        let actuator = self.actuator.due(ActuatorCore::next_wakeup_ns, now);
+        let drive = self.drive.as_ref().map_or(u64::MAX, OdriveSim::next_tick_ns);
         let liar = self.liar.as_ref().map_or(u64::MAX, |l| l.next_ns);
-        [action, arrivals, bridge, daemon, plant, liar].into_iter().min().expect("six candidates")
+        [action, arrivals, bridge, daemon, plant, actuator, drive, liar]
+            .into_iter()
+            .min()
+            .expect("candidates")
     }
 
     fn apply_actions(&mut self) {
@@ -248,7 +270,9 @@ impl<'a> Kernel<'a> {
             self.daemon.notified = true;
         }
         if self.command.arrive(now) {
+            // The one of the two this system has.
             self.plant.notified = true;
+            self.actuator.notified = true;
         }
         self.feedback.arrive(now);
         self.truth.arrive(now);
@@ -256,6 +280,10 @@ impl<'a> Kernel<'a> {
 
     fn wake_due(&mut self) {
         let now = self.now;
+        // The hardware first: its tick (the drive's watchdog) judges the feeds before now.
+        if self.drive.as_ref().is_some_and(|d| d.next_tick_ns() == now) {
+            self.tick_drive();
+        }
         let offset = self.bridge_offset();
         if self.bridge.due(|c| (c.next_wakeup_ns() as i64 - offset) as u64, now) == now {
             self.wake_bridge();
@@ -268,6 +296,9 @@ impl<'a> Kernel<'a> {
         if self.plant.due(PlantCore::next_wakeup_ns, now) == now {
             self.wake_plant();
             self.end_if_terminating(Process::Plant);
+        }
+        if self.actuator.due(ActuatorCore::next_wakeup_ns, now) == now {
+            self.wake_actuator();
         }
     }
 
@@ -313,18 +344,23 @@ impl<'a> Kernel<'a> {
         }
     }
 
-    fn wake_plant(&mut self) {
-        let Some(core) = self.plant.core.as_mut() else { return };
-        self.plant.notified = false;
-        let mut io = PlantSim {
+    /// The links and trace of the process behind the commands, now.
+    pub(super) fn motors_io(&mut self) -> MotorsSim<'_> {
+        MotorsSim {
             now: self.now,
             commands: &mut self.command,
             truth: &mut self.truth,
             feedback: &mut self.feedback,
             rng: &mut self.rng,
             trace: &mut self.trace,
-        };
-        core.wake(&mut io);
+        }
+    }
+
+    fn wake_plant(&mut self) {
+        let Some(mut core) = self.plant.core.take() else { return };
+        self.plant.notified = false;
+        core.wake(&mut self.motors_io());
+        self.plant.core = Some(core);
         self.plant.busy_until = self.now;
     }
 

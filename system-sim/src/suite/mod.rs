@@ -13,9 +13,11 @@ use crate::kernel;
 use crate::schedule::{Kind, Process, SimFault};
 use crate::trace::Trace;
 
+mod drive;
 mod judges;
 mod measure;
 
+use drive::judge_actuator_gone;
 use judges::{
     delay_fault, fault, judge_bridge_gone, judge_bridge_sigterm, judge_daemon_gone, judge_daemon_sigterm,
     judge_delay_kept, judge_delay_missed, judge_feedback, judge_lies, judge_overrun, judge_pose_outage,
@@ -71,12 +73,23 @@ pub fn scenario() -> Scenario {
         .expect("the experiment scenario loads")
 }
 
+/// The experiment with its wheels behind an ODrive, as the cases of the actuator run it.
+pub fn odrive_scenario() -> Scenario {
+    Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/odrive-emulated.toml"))
+        .expect("the ODrive scenario loads")
+}
+
 impl Case {
     pub fn run(&self) -> Run {
-        let scenario = scenario();
         let cfg = SimConfig { duration_ns: DURATION_NS, ..SimConfig::default() };
+        // A case whose schedule names the actuator runs with an ODrive (the bounds the schedule
+        // is made from are the same: the ODrive scenario is the experiment's).
+        let faults = (self.schedule)(&Bounds::of(&scenario(), &cfg));
+        let actuator = faults
+            .iter()
+            .any(|f| matches!(f.kind, Kind::Pause(Process::Actuator) | Kind::Kill(Process::Actuator)));
+        let scenario = if actuator { odrive_scenario() } else { scenario() };
         let b = Bounds::of(&scenario, &cfg);
-        let faults = (self.schedule)(&b);
         let trace = kernel::run(&scenario, &cfg, &faults);
         Run { scenario, cfg, b, faults, trace, fault: self.fault }
     }
@@ -144,6 +157,9 @@ cases! {
     plant_sigkill_restarted, "plant-sim SIGKILL, then restarted", |_| vec![fault(Kind::Kill(Process::Plant), 200.0)], judge_feedback;
     plant_sigstop_sigcont, "plant-sim SIGSTOP, SIGCONT after 300 ms", |_| vec![fault(Kind::Pause(Process::Plant), 300.0)], judge_feedback;
     plant_sigterm, "plant-sim SIGTERM", |_| vec![SimFault::new(Kind::Terminate(Process::Plant), SIGTERM_AT_NS, None)], judge_feedback;
+    actuator_sigkill, "actuator SIGKILL (ODrive)", |_| vec![SimFault::new(Kind::Kill(Process::Actuator), FAULT_AT_NS, None)], judge_actuator_gone;
+    actuator_sigkill_restarted, "actuator SIGKILL, then restarted (ODrive)", |_| vec![fault(Kind::Kill(Process::Actuator), 200.0)], judge_actuator_gone;
+    actuator_sigstop_sigcont, "actuator SIGSTOP, SIGCONT after 300 ms (ODrive)", |_| vec![fault(Kind::Pause(Process::Actuator), 300.0)], judge_actuator_gone;
 }
 
 /// A row as the table prints it.
