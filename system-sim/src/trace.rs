@@ -111,10 +111,9 @@ impl Trace {
         self.life.iter().filter(move |(_, q, _)| *q == p).map(|(t, _, l)| (*t, *l))
     }
 
-    /// The process behind the commands: the actuator if the run started one, else the plant.
+    /// The process behind the commands: the actuator (the run had an ODrive), or the plant.
     pub fn motors(&self) -> Process {
-        let actuator = self.life.iter().any(|(_, p, _)| *p == Process::Actuator);
-        if actuator { Process::Actuator } else { Process::Plant }
+        if self.odrive_end.is_some() { Process::Actuator } else { Process::Plant }
     }
 
     /// Whether `p` ran (started, not paused, not dead) at `t_ns`.

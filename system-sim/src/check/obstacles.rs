@@ -24,16 +24,18 @@ fn clearance_of(s: &Scenario, t: &PlantState) -> f64 {
 
 /// Where the robot's motion stops being the safe mode's: the plant's deaths (the robot coasts
 /// with no torque), or with an ODrive each instant its actuator did not run when the safe
-/// mode's plan needed it to: past the validity of the TRACK in force, or at once if the drive
-/// was braking or idle (the braking law plans one hold at a time; a coast has no brake).
-fn unverified_from(trace: &Trace) -> Vec<u64> {
+/// mode's plan needed it to: past the validity of the TRACK in force, or past the braking
+/// law's hold after the last write if it was braking or idle (the actuator re-plans its brake
+/// at least that often).
+fn unverified_from(s: &Scenario, trace: &Trace) -> Vec<u64> {
+    let hold_ns = (s.safe.hold_s(s.timing.control_rate_hz) * 1e9) as u64;
     let mut from: Vec<u64> = match trace.motors() {
         Process::Actuator => trace
             .held
             .iter()
-            .filter_map(|h| match h.valid_until_ns {
-                Some(valid) => (h.to_ns > valid + 1).then_some(h.from_ns.max(valid + 1)),
-                None => Some(h.from_ns),
+            .filter_map(|h| {
+                let plan_end = h.valid_until_ns.map_or(h.fed_ns + hold_ns, |valid| valid + 1);
+                (h.to_ns > plan_end).then_some(h.from_ns.max(plan_end))
             })
             .collect(),
         p => trace
@@ -59,7 +61,7 @@ struct Split<'a> {
 }
 
 fn split_unverified<'a>(s: &Scenario, trace: &'a Trace) -> Split<'a> {
-    let starts = unverified_from(trace);
+    let starts = unverified_from(s, trace);
     let mut driven = Vec::new();
     let mut unverified: Vec<&PlantState> = trace.coasting.iter().collect();
     let mut windows: Vec<(u64, Option<u64>)> = Vec::new();
@@ -122,9 +124,10 @@ pub fn clearance(s: &Scenario, trace: &Trace) -> Clearance {
 /// coast left it (the safe mode takes it from there, never deeper). The floor is the margin in
 /// the safe mode's own model (the pose exact, acted on at once: [`Bounds::instant`]), less the
 /// filter's rounding allowance per step (`docs/safety.md`); elsewhere the boundary itself, as
-/// noise and latency eat into the margin by design. An ODrive is never that model: its replies
-/// round the wheel speeds to six decimals of turns/s and it takes torques as f32, a
-/// measurement noise of its own (VOPR found a run with no fault 6 um inside the margin).
+/// noise and latency eat into the margin by design. An ODrive is never that model: the actuator
+/// reads the wheels once a cycle, right after each command's write, so the speed the daemon
+/// filters on is up to a control period old (the plant's, a tick). VOPR found a run with no
+/// fault 6 um inside the margin, and as deep with the replies at full precision.
 pub(super) fn obstacles(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
     let exact = s.mocap.position_noise_m == 0.0
         && s.mocap.yaw_noise_rad == 0.0

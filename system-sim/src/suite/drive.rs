@@ -32,9 +32,16 @@ pub(super) fn judge_actuator_gone(r: &Run) -> Result<Row, String> {
     let Some(c) = c.filter(|c| c.mode == CommandMode::Track as u8) else {
         return r.fail(format!("no TRACK in force at the last write: {last:?}"));
     };
-    let limit = r.scenario.actuator.torque_limit_nm;
-    let stored = |nm: f64| nm.clamp(-limit, limit) as f32 as f64;
-    if (h.torques.left, h.torques.right) != (stored(c.tau_l), stored(c.tau_r)) {
+    // As the device stores a wheel's torque (its motor's, f32 on the wire, within its limit) and
+    // the wheel gets it back.
+    let (limit, o) = (r.scenario.actuator.torque_limit_nm, &r.scenario.hardware.odrive);
+    let [(_, sign_l), (_, sign_r)] = o.wheels();
+    let stored = |nm: f64, sign: f64| {
+        let motor = (sign * nm.clamp(-limit, limit) / o.gear_ratio) as f32 as f64;
+        sign * motor.clamp(-limit / o.gear_ratio, limit / o.gear_ratio) * o.gear_ratio
+    };
+    let want = (stored(c.tau_l, sign_l), stored(c.tau_r, sign_r));
+    if (h.torques.left, h.torques.right) != want || want == (0.0, 0.0) {
         return r.fail(format!(
             "the drive held {:?}, command {} asked for {} {}",
             h.torques, c.seq, c.tau_l, c.tau_r
