@@ -198,12 +198,7 @@ impl Kernel<'_> {
     /// The ODrive as a motor controller now.
     pub(super) fn wired_now(&mut self) -> Wired<'_> {
         let drive = self.drive.as_mut().expect("an actuator has an ODrive");
-        Wired {
-            robot: &mut drive.robot,
-            now: self.now,
-            config: &self.scenario.hardware.odrive,
-            torque_limit_nm: self.scenario.actuator.torque_limit_nm,
-        }
+        Wired::of(&mut drive.robot, self.now, self.scenario)
     }
 
     pub(super) fn record_bridge_run(&mut self, core: &BridgeCore) {

@@ -54,13 +54,7 @@ impl Kernel<'_> {
         let (mut core, mut drive) =
             (self.actuator.core.take().expect("alive"), self.drive.take().expect("an ODrive"));
         self.actuator.notified = false;
-        let scenario = self.scenario;
-        let mut hw = Wired {
-            robot: &mut drive.robot,
-            now: self.now,
-            config: &scenario.hardware.odrive,
-            torque_limit_nm: scenario.actuator.torque_limit_nm,
-        };
+        let mut hw = Wired::of(&mut drive.robot, self.now, self.scenario);
         core.wake(&mut self.motors_io(), &mut hw);
         drive.written(core.gate().drive());
         (self.actuator.core, self.drive) = (Some(core), Some(drive));
@@ -185,14 +179,20 @@ impl OdriveSim {
 /// The ODrive as the actuator's [`MotorController`] at the instant `now`: every call a request
 /// line to the device model, answered at once.
 pub(super) struct Wired<'k> {
-    pub(super) robot: &'k mut OdriveRobot,
-    pub(super) now: u64,
-    pub(super) config: &'k scenario::Odrive,
+    robot: &'k mut OdriveRobot,
+    now: u64,
+    config: &'k scenario::Odrive,
     /// Wheel torque limit [N m].
-    pub(super) torque_limit_nm: f64,
+    torque_limit_nm: f64,
 }
 
-impl Wired<'_> {
+impl<'k> Wired<'k> {
+    /// The ODrive behind `robot`'s wheels at `now`, as `scenario` configures it.
+    pub(super) fn of(robot: &'k mut OdriveRobot, now: u64, scenario: &'k Scenario) -> Self {
+        let (config, torque_limit_nm) = (&scenario.hardware.odrive, scenario.actuator.torque_limit_nm);
+        Self { robot, now, config, torque_limit_nm }
+    }
+
     /// One request; its reply's text, if it has one.
     fn ask(&mut self, r: &Request) -> Option<String> {
         let mut line = Line::default();
