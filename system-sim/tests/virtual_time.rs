@@ -159,6 +159,18 @@ const REGRESSIONS: &[(u64, &[usize], &str, &str)] = &[
         "kill:plant-sim@0.8799198720000001+490,lie@0.9944514760000001+80,repeat-frame@1.314598747+69",
         "the same, in another order",
     ),
+    (
+        1273154565207650756,
+        &[0],
+        "term:plant-sim@1.019532891+249",
+        "the check: a robot a coast left inside the margin set off 1e-12 m deeper (the filter's rounding)",
+    ),
+    (
+        5777163693465283663,
+        &[2, 3],
+        "reorder@1.517421646+157,compute@1.366737861+369=1248.0817860122306/39",
+        "the check: a late frame refused after the acting pose was taken counted inside its recovery run",
+    ),
 ];
 
 #[test]

@@ -202,13 +202,15 @@ pub(super) fn recovery(b: &Bounds, trace: &Trace, v: &mut Vec<Violation>) {
             continue;
         }
         // A refused pose gets no command of its own, so the STOPs alone would not show it: none
-        // may fall inside the run (after the first of its STOPs, up to the acting command).
+        // may fall inside the run (after the first of its STOPs, up to the acting pose's taking).
         if need == 0 {
             continue;
         }
         let first = trace.commands[i - need].publish_time_ns;
         let refused = trace.daemon_events.iter().find_map(|e| match *e {
-            Telemetry::Rejected { frame, at_ns, .. } if at_ns > first && at_ns <= c.publish_time_ns => {
+            // Up to the acting pose's taking: a pose refused while its step ran is taken after
+            // the decision (VOPR found one refused at the very instant the command went out).
+            Telemetry::Rejected { frame, at_ns, .. } if at_ns > first && at_ns <= c.pose_receive_time_ns => {
                 Some(frame)
             }
             _ => None,

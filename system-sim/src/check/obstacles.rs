@@ -8,14 +8,16 @@ use crate::bounds::Bounds;
 use crate::schedule::Process;
 use crate::trace::{Life, Trace};
 
-/// Slower than this [m/s, rad/s] is at rest: well above what an ODrive's encoder reply shows
-/// (six decimals of turns/s: about 2e-7 m/s and 3e-6 rad/s on these robots), so that a robot
-/// its actuator braked as far as it can see is at rest; the simulated plant brakes to zero.
-const AT_REST: f64 = 1e-5;
+/// Slower than this [m/s, rad/s] is at rest: the simulated plant brakes to zero; an ODrive's
+/// actuator only as far as its encoder replies show (six decimals of turns/s: about 2e-7 m/s
+/// and 1.3e-6 rad/s on these robots), so behind an ODrive a robot slower than 1e-5 is at rest.
+fn at_rest(trace: &Trace) -> f64 {
+    if trace.motors() == Process::Actuator { 1e-5 } else { 1e-9 }
+}
 
-/// Whether a true state moves.
-fn moving(t: &PlantState) -> bool {
-    t.v.abs() > AT_REST || t.omega.abs() > AT_REST
+/// Whether a true state moves faster than `rest`.
+fn moving(t: &PlantState, rest: f64) -> bool {
+    t.v.abs() > rest || t.omega.abs() > rest
 }
 
 fn clearance_of(s: &Scenario, t: &PlantState) -> f64 {
@@ -62,6 +64,7 @@ struct Split<'a> {
 
 fn split_unverified<'a>(s: &Scenario, trace: &'a Trace) -> Split<'a> {
     let starts = unverified_from(s, trace);
+    let rest = at_rest(trace);
     let mut driven = Vec::new();
     let mut unverified: Vec<&PlantState> = trace.coasting.iter().collect();
     let mut windows: Vec<(u64, Option<u64>)> = Vec::new();
@@ -76,12 +79,15 @@ fn split_unverified<'a>(s: &Scenario, trace: &'a Trace) -> Split<'a> {
             }
             after_start = true;
         }
-        if after_start && !moving(t) {
+        if after_start && !moving(t, rest) {
             after_start = false;
             left_at = clearance_of(s, t);
             if let Some(w) = windows.last_mut() {
                 w.1 = Some(t.time_ns);
             }
+        } else if left_at.is_finite() && !moving(t, rest) {
+            // At rest it may still creep below the threshold: where it crept is where it is left.
+            left_at = left_at.min(clearance_of(s, t));
         }
         if after_start {
             unverified.push(t)
@@ -99,9 +105,9 @@ pub fn unverified_windows(s: &Scenario, trace: &Trace) -> Vec<(u64, Option<u64>)
 }
 
 /// The least clearance to any obstacle's boundary over `states` that move, and where.
-fn least_clearance<'a>(s: &Scenario, states: impl Iterator<Item = &'a PlantState>) -> (f64, u64) {
+fn least_clearance<'a>(s: &Scenario, rest: f64, states: impl Iterator<Item = &'a PlantState>) -> (f64, u64) {
     states
-        .filter(|t| moving(t))
+        .filter(|t| moving(t, rest))
         .map(|t| (clearance_of(s, t), t.time_ns))
         .fold((f64::INFINITY, 0), |a, b| if b.0 < a.0 { b } else { a })
 }
@@ -111,17 +117,19 @@ fn least_clearance<'a>(s: &Scenario, states: impl Iterator<Item = &'a PlantState
 /// watchdog), then braking out of it.
 pub fn clearance(s: &Scenario, trace: &Trace) -> Clearance {
     let Split { driven, unverified, .. } = split_unverified(s, trace);
-    let unverified = least_clearance(s, unverified.into_iter()).0;
+    let rest = at_rest(trace);
+    let unverified = least_clearance(s, rest, unverified.into_iter()).0;
     let odrive = trace.motors() == Process::Actuator;
     Clearance {
-        driven_m: least_clearance(s, driven.into_iter().map(|(t, _)| t)).0,
+        driven_m: least_clearance(s, rest, driven.into_iter().map(|(t, _)| t)).0,
         coasting_m: if odrive { f64::INFINITY } else { unverified },
         held_m: if odrive { unverified } else { f64::INFINITY },
     }
 }
 
 /// The driven robot stays `floor` clear of every obstacle while it moves, or no closer than a
-/// coast left it (the safe mode takes it from there, never deeper). The floor is the margin in
+/// coast left it (the safe mode takes it from there, never deeper, to the filter's rounding
+/// allowance per step: VOPR found a robot that set off 1e-12 m deeper). The floor is the margin in
 /// the safe mode's own model (the pose exact, acted on at once: [`Bounds::instant`]), less the
 /// filter's rounding allowance per step (`docs/safety.md`); elsewhere the boundary itself, as
 /// noise and latency eat into the margin by design. An ODrive is never that model: the actuator
@@ -134,12 +142,13 @@ pub(super) fn obstacles(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Vio
         && b.instant()
         && trace.motors() == Process::Plant;
     let steps = trace.commands.len() as f64;
-    let floor = if exact { s.safe.margin_m - controller::safe::filter::ROUNDING_M * steps } else { 0.0 };
-    let driven = split_unverified(s, trace).driven;
+    let rounding = controller::safe::filter::ROUNDING_M * steps;
+    let floor = if exact { s.safe.margin_m - rounding } else { 0.0 };
+    let (driven, rest) = (split_unverified(s, trace).driven, at_rest(trace));
     let worst = driven
         .into_iter()
-        .filter(|(t, _)| moving(t))
-        .map(|(t, left_at)| (clearance_of(s, t), floor.min(left_at), t.time_ns))
+        .filter(|(t, _)| moving(t, rest))
+        .map(|(t, left_at)| (clearance_of(s, t), floor.min(left_at - rounding), t.time_ns))
         .filter(|(c, allowed, _)| c < allowed)
         .min_by(|a, b| a.0.total_cmp(&b.0));
     if let Some((c, allowed, at)) = worst {
@@ -147,7 +156,7 @@ pub(super) fn obstacles(s: &Scenario, b: &Bounds, trace: &Trace, v: &mut Vec<Vio
             v,
             "obstacles",
             at,
-            format!("the moving robot came {c:.6} m from an obstacle (allowed {allowed:.6} m)"),
+            format!("the moving robot came {c:.9} m from an obstacle (allowed {allowed:.9} m)"),
         );
     }
 }
