@@ -277,14 +277,10 @@ impl<L: Link> MotorController for OdriveController<L> {
     }
 
     fn write(&mut self, torques: Torques) -> Result<(), CycleError> {
-        let limit = self.torque_limit_nm;
-        let [(axis_l, sign_l), (axis_r, sign_r)] = self.config.wheels();
-        let motor =
-            |wheel_nm: f64, sign: f64| (sign * wheel_nm.clamp(-limit, limit) / self.config.gear_ratio) as f32;
-        let reqs = [
-            Request::Torque { axis: axis_l, nm: motor(torques.left, sign_l) },
-            Request::Torque { axis: axis_r, nm: motor(torques.right, sign_r) },
-        ];
+        let reqs = self
+            .config
+            .motor_torques([torques.left, torques.right], self.torque_limit_nm)
+            .map(|(axis, nm)| Request::Torque { axis, nm });
         let Some(host) = self.host.as_mut() else { return Err(CycleError::Fault(Fault::Unreachable)) };
         host.send(&reqs).map_err(|e| self.cycle_error(e))
     }

@@ -145,4 +145,14 @@ impl Odrive {
     pub fn wheels(&self) -> [(u8, f64); 2] {
         [(self.axis_left, self.sign_left as f64), (self.axis_right, self.sign_right as f64)]
     }
+
+    /// Each wheel's torque `[left, right]` [N m], clamped to `limit_nm`, as its axis's motor
+    /// torque request: through the wheel's sign and the gear, in the f32 the wire carries.
+    pub fn motor_torques(&self, wheel_nm: [f64; 2], limit_nm: f64) -> [(u8, f32); 2] {
+        let motor = |(axis, sign): (u8, f64), nm: f64| {
+            (axis, (sign * nm.clamp(-limit_nm, limit_nm) / self.gear_ratio) as f32)
+        };
+        let [l, r] = self.wheels();
+        [motor(l, wheel_nm[0]), motor(r, wheel_nm[1])]
+    }
 }

@@ -266,9 +266,7 @@ impl MotorController for Wired<'_> {
     }
 
     fn write(&mut self, torques: Torques) -> Result<(), CycleError> {
-        let l = self.torque_limit_nm;
-        for ((axis, sign), wheel_nm) in self.config.wheels().into_iter().zip([torques.left, torques.right]) {
-            let nm = (sign * wheel_nm.clamp(-l, l) / self.config.gear_ratio) as f32;
+        for (axis, nm) in self.config.motor_torques([torques.left, torques.right], self.torque_limit_nm) {
             self.ask(&Request::Torque { axis, nm });
         }
         Ok(())
