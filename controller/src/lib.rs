@@ -129,6 +129,8 @@ pub struct Diagnostics {
     pub predicted_clearance: f64,
     /// `safe`: not even braking passed the check (the brake was sent).
     pub backup_infeasible: bool,
+    /// `safe`: a body first seen this step was in the way of the brake (the brake was sent).
+    pub body_appeared_close: bool,
 }
 
 /// The command of one step.
@@ -191,6 +193,14 @@ impl Controller {
         &self.barriers[..self.n_barriers]
     }
 
+    /// The moving bodies the next step keeps clear of (`safe` only; the paper's modes see
+    /// none); `brake`: one of them broke its declared speed, brake whatever the nominal.
+    pub fn set_bodies(&mut self, reaches: &[safe::bodies::Reach], brake: bool) {
+        if let Some(safe) = &mut self.safe {
+            safe.set_bodies(reaches, brake);
+        }
+    }
+
     /// Forgets the angle branches and the hold state (after an estimator reset or a stop).
     pub fn reset(&mut self) {
         self.polar = PolarTracker::default();
@@ -235,12 +245,14 @@ impl Controller {
         };
         let mut torques = torques_from_accelerations(&self.robot, law.u_v, law.u_omega);
         let (mut blend, mut predicted_clearance, mut backup_infeasible) = (1.0, f64::NAN, false);
+        let mut body_appeared_close = false;
         if let Some(safe) = &mut self.safe {
             let state = State { x: m.x, y: m.y, theta: m.theta, v: m.v, omega: m.omega };
             let f = safe.filter(&state, torques);
             torques = f.torques;
             (law.u_v, law.u_omega) = accelerations_from_torques(&self.robot, torques);
             (blend, predicted_clearance, backup_infeasible) = (f.blend, f.prediction.clearance, f.infeasible);
+            body_appeared_close = f.appeared_close;
             if f.blend < 1.0 {
                 law.region = ActiveRegion::Backup;
             }
@@ -272,6 +284,7 @@ impl Controller {
                 blend,
                 predicted_clearance,
                 backup_infeasible,
+                body_appeared_close,
             },
         }
     }

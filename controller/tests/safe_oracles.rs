@@ -154,7 +154,7 @@ fn held_interval_check_bounds_the_fine_integration() {
         let filter = Filter::new(&scenario);
         let disc = filter.discs()[0];
         let tau = Torques { left: rng.random_range(-limit..limit), right: rng.random_range(-limit..limit) };
-        let predicted = filter.predict(&s, tau);
+        let predicted = filter.predict(&s, tau, false);
         let mut truth = disc.clearance([s.x, s.y]);
         let after = fine_hold(&s, tau, HOLD, |x| truth = truth.min(disc.clearance([x.x, x.y])));
         // Braking from the end of the period (the next step's fallback) and from the end of the
@@ -188,7 +188,7 @@ fn commands_stay_in_the_torque_box() {
         let obstacle = scenario::Obstacle { x_m: s.x + 0.5, y_m: s.y, radius_m: 0.2, gain: 40.0 };
         let filter = Filter::new(&scenario_with(vec![obstacle], limit));
         let nominal = Torques { left: rng.random_range(-50.0..50.0), right: rng.random_range(-50.0..50.0) };
-        let out = filter.filter(&s, nominal, f64::INFINITY);
+        let out = filter.filter(&s, nominal, f64::INFINITY, false);
         assert!(out.torques.max_abs() <= limit, "{:?} over {limit}", out.torques);
         assert!((0.0..=1.0).contains(&out.blend));
     }

@@ -48,7 +48,12 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
         source: MocapSource::Vrpn,
         vrpn: Vrpn {
             server: format!("127.0.0.1:{port}"),
-            others: vec![TrackedBody { tracker: "Obstacle".into(), sensor: 0, body_id: 7 }],
+            others: vec![TrackedBody {
+                tracker: "Obstacle".into(),
+                sensor: 0,
+                body_id: 7,
+                class: scenario::BodyClass::Object,
+            }],
             reconnect_min_ms: 20.0, // below the daemon's deadline: allowed here, no daemon runs
             silence_reconnect_ms: 300.0,
             ..Default::default()

@@ -9,6 +9,7 @@
 //! Symbols follow the paper (`../shared/seed`, "Further Results on Safety-Critical Stabilization of
 //! Force-Controlled Nonholonomic Mobile Robots").
 
+mod bodies;
 mod error;
 mod hardware;
 mod kind;
@@ -17,6 +18,7 @@ mod recorder;
 mod safe;
 mod sections;
 
+pub use bodies::*;
 pub use error::ConfigError;
 pub use hardware::*;
 pub use kind::ControllerKind;
@@ -46,6 +48,9 @@ pub struct Scenario {
     /// Circular obstacles, one CBF row each.
     #[serde(default)]
     pub obstacles: Vec<Obstacle>,
+    /// Moving bodies: their classes' limits, the capture volume, the simulated ones.
+    #[serde(default)]
+    pub bodies: Bodies,
     pub initial: InitialState,
     #[serde(default)]
     pub timing: Timing,
@@ -112,6 +117,7 @@ impl Scenario {
         for (i, obstacle) in self.obstacles.iter().enumerate() {
             obstacle.validate(&format!("obstacles[{i}]"))?;
         }
+        self.bodies.validate("bodies")?;
         self.initial.validate("initial")?;
         self.timing.validate("timing")?;
         self.actuator.validate("actuator")?;

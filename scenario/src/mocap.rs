@@ -103,6 +103,8 @@ pub struct TrackedBody {
     pub sensor: i32,
     /// The id stamped on its poses; unique, and not the robot's.
     pub body_id: u32,
+    /// What it is: the limits the `safe` filter assumes of it (`[bodies.<class>]`).
+    pub class: crate::BodyClass,
 }
 
 /// A VRPN server to read the robot's pose from.

@@ -248,9 +248,9 @@ fn the_simulated_vrpn_server_must_be_local() {
 
 #[test]
 fn tracked_bodies_need_their_own_ids() {
-    let text = format!("{VRPN}\n[[mocap.vrpn.others]]\ntracker = \"Box\"\nbody_id = 1\n");
+    let text = format!("{VRPN}\n[[mocap.vrpn.others]]\ntracker = \"Box\"\nbody_id = 1\nclass = \"object\"\n");
     assert_refused(&text, "mocap.vrpn.others[0].body_id", "already used");
-    let text = format!("{VRPN}\n[[mocap.vrpn.others]]\ntracker = \"Box\"\nbody_id = 2\n");
+    let text = format!("{VRPN}\n[[mocap.vrpn.others]]\ntracker = \"Box\"\nbody_id = 2\nclass = \"object\"\n");
     assert_eq!(parse(&text).unwrap().mocap.vrpn.others[0].body_id, 2);
 }
 
@@ -293,4 +293,58 @@ fn recorder_keys_are_validated() {
     let s = parse(&format!("{GOOD}\n[recorder]\nlive = true\nlive_port = 9000\n")).unwrap();
     assert!(s.recorder.live && s.recorder.enabled);
     assert_eq!(s.recorder.live_port, 9000);
+}
+
+const PERSON: &str = "\n[[bodies.simulated]]\nclass = \"person\"\nmotion = \"waypoints\"\npoints_m = [[1.0, -2.0], [1.0, 2.0]]\nspeed_mps = 1.2\n";
+
+#[test]
+fn a_simulated_body_loads_with_its_class() {
+    let s = parse(&format!("{GOOD}{PERSON}")).unwrap();
+    let b = &s.bodies.simulated[0];
+    assert_eq!(b.class, crate::BodyClass::Person);
+    assert_eq!(b.motion.speed_mps(), 1.2);
+    assert_eq!(s.bodies.limits(b.class).max_speed_mps, 1.6);
+}
+
+#[test]
+fn a_body_faster_than_its_class_is_refused() {
+    let text = format!("{GOOD}{PERSON}").replace("speed_mps = 1.2", "speed_mps = 2.0");
+    assert_refused(&text, "bodies.simulated[0].speed_mps", "faster than its class");
+    let text = format!(
+        "{GOOD}\n[[bodies.simulated]]\nclass = \"object\"\nmotion = \"constant-velocity\"\nstart_m = [0.0, 1.0]\nvelocity_mps = [0.4, 0.4]\n"
+    );
+    assert_refused(&text, "bodies.simulated[0].velocity_mps", "bodies.object.max_speed_mps");
+}
+
+#[test]
+fn an_unknown_body_class_or_motion_is_refused() {
+    let text = format!("{GOOD}{PERSON}").replace("\"person\"", "\"dog\"");
+    assert_refused(&text, "bodies.simulated[0].class", "expected one of person, robot, object");
+    let text = format!("{GOOD}{PERSON}").replace("\"waypoints\"", "\"teleport\"");
+    let message = parse(&text).unwrap_err().to_string();
+    assert!(message.contains("teleport") && message.contains("bad.toml"), "{message}");
+    let text = format!("{GOOD}{PERSON}").replace("speed_mps = 1.2", "speed_mps = 1.2\nsped_mps = 1.0");
+    let message = parse(&text).unwrap_err().to_string();
+    assert!(message.contains("unknown field `sped_mps`"), "{message}");
+}
+
+#[test]
+fn body_class_limits_are_validated() {
+    let text = format!(
+        "{GOOD}\n[bodies.person]\nradius_m = 0.45\nmax_speed_mps = 0.0\nmargin_m = 0.3\nlost_after_ms = 500\n"
+    );
+    assert_refused(&text, "bodies.person.max_speed_mps", "> 0");
+    let text = format!("{GOOD}\n[bodies.volume]\nx_min_m = 1.0\nx_max_m = -1.0\n");
+    assert_refused(&text, "bodies.volume.x_max_m", "must be > x_min_m");
+    let text = format!(
+        "{GOOD}\n[[bodies.simulated]]\nclass = \"robot\"\nmotion = \"waypoints\"\npoints_m = []\nspeed_mps = 0.5\n"
+    );
+    assert_refused(&text, "bodies.simulated[0].points_m", "at least one point");
+}
+
+#[test]
+fn a_vrpn_body_must_name_its_class() {
+    let text = format!("{VRPN}\n[[mocap.vrpn.others]]\ntracker = \"Box\"\nbody_id = 2\n");
+    let message = parse(&text).unwrap_err().to_string();
+    assert!(message.contains("mocap.vrpn.others[0]") && message.contains("class"), "{message}");
 }

@@ -9,10 +9,11 @@
 //! a verified way to stop, so the robot never enters the margin (under the model's assumptions,
 //! `docs/safety.md`). The blend of two torques inside the box stays inside it.
 
-use scenario::MAX_OBSTACLES;
+use scenario::{MAX_BODIES, MAX_OBSTACLES};
 
 use crate::model::{State, rigid_body, rk4};
 use crate::safe::backup::{BrakeArc, brake_torques};
+use crate::safe::bodies::{Reach, Rest};
 use crate::transform::{Torques, accelerations_from_torques, torques_from_accelerations};
 
 /// Allowance for rounding in the comparison with the required clearance [m].
@@ -46,14 +47,35 @@ impl Disc {
     }
 }
 
+/// What bounds a clearance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Nearest {
+    Obstacle(usize),
+    Body(usize),
+}
+
 /// The check of one candidate: the hold, then the brake to rest.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Prediction {
-    /// A lower bound of the clearance over the hold and the braking paths after it [m].
+    /// A lower bound of the clearance over the hold and the braking paths after it [m]; from a
+    /// body, less its extra margin.
     pub clearance: f64,
-    /// The obstacle that bounds it.
-    pub obstacle: Option<usize>,
+    /// What bounds it.
+    pub nearest: Option<Nearest>,
+    /// The candidate speeds the robot up past `safe.max_speed_mps`: the speed others assume of
+    /// it is a limit the filter enforces.
+    pub too_fast: bool,
     pub end_of_period: State,
+}
+
+impl Prediction {
+    /// The obstacle that bounds the clearance, if one does.
+    pub fn obstacle(&self) -> Option<usize> {
+        match self.nearest {
+            Some(Nearest::Obstacle(i)) => Some(i),
+            _ => None,
+        }
+    }
 }
 
 /// What the filter made of the nominal torques.
@@ -67,8 +89,11 @@ pub struct Filtered {
     /// The obstacle that made the nominal fail, if it did.
     pub limited_by: Option<usize>,
     /// Not even braking passes the check (the state was already beyond what the previous command
-    /// guaranteed: a disturbance or a start in motion); the brake is sent anyway.
+    /// guaranteed: a disturbance or a start in motion, a body that came closer than it may);
+    /// the brake is sent anyway.
     pub infeasible: bool,
+    /// A body first seen this step is in the way of the robot's brake.
+    pub appeared_close: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -85,6 +110,10 @@ pub struct Filter {
     margin: f64,
     substeps: u32,
     bisections: u32,
+    max_speed: f64,
+    rest: Rest,
+    reaches: [Reach; MAX_BODIES],
+    n_reaches: usize,
 }
 
 impl Filter {
@@ -104,20 +133,49 @@ impl Filter {
             margin: s.margin_m,
             substeps: s.held_substeps,
             bisections: s.blend_bisections,
+            max_speed: s.max_speed_mps,
+            rest: Rest {
+                speed: scenario.bodies.rest_speed_mps,
+                axle: scenario.robot.axle_length_m,
+                period: 1.0 / scenario.timing.control_rate_hz,
+            },
+            reaches: [Reach { centre: [0.0; 2], radius: 0.0, speed: 0.0, extra_margin: 0.0, new: false };
+                MAX_BODIES],
+            n_reaches: 0,
         }
+    }
+
+    /// The bodies the next steps keep clear of (at most [`MAX_BODIES`]; the rest are ignored,
+    /// which the tracker that fills them never asks for).
+    pub fn set_bodies(&mut self, reaches: &[Reach]) {
+        self.n_reaches = reaches.len().min(MAX_BODIES);
+        self.reaches[..self.n_reaches].copy_from_slice(&reaches[..self.n_reaches]);
+    }
+
+    pub fn bodies(&self) -> &[Reach] {
+        &self.reaches[..self.n_reaches]
     }
 
     pub fn discs(&self) -> &[Disc] {
         &self.discs[..self.n_discs]
     }
 
-    /// Least clearance of the segment `a -> b`, and the obstacle that sets it.
-    fn segment_clearance(&self, a: &State, b: &State) -> (f64, Option<usize>) {
-        self.discs()
+    /// Least clearance of the segment `a -> b` ending `tau_b` after the pose's capture, and
+    /// what sets it. Bodies count unless the robot rests at both ends of a brake (`moving`
+    /// false): under a held torque the speeds are linear in time, so it rests all along.
+    fn segment_clearance(&self, a: &State, b: &State, tau_b: f64, moving: bool) -> (f64, Option<Nearest>) {
+        let (pa, pb) = ([a.x, a.y], [b.x, b.y]);
+        let obstacles = self
+            .discs()
             .iter()
             .enumerate()
-            .map(|(i, d)| (d.segment_clearance([a.x, a.y], [b.x, b.y]).0, Some(i)))
-            .fold((f64::INFINITY, None), |a, b| if b.0 < a.0 { b } else { a })
+            .map(|(i, d)| (d.segment_clearance(pa, pb).0, Nearest::Obstacle(i)));
+        // The disc at the segment's end contains it at every earlier time.
+        let bodies = self.bodies().iter().enumerate().filter(|_| moving).map(|(i, r)| {
+            let d = Disc { centre: r.centre, radius: r.grown(tau_b) + r.extra_margin };
+            (d.segment_clearance(pa, pb).0, Nearest::Body(i))
+        });
+        lowest(obstacles.chain(bodies))
     }
 
     /// Holds `torques` from `s` for the period and on to the end of the hold (RK4 substeps), and
@@ -128,15 +186,24 @@ impl Filter {
     /// Over a substep of length `h` the path leaves the chord between its nodes by at most
     /// `h^2 / 8 max|p''|`, with `|p''| <= |v_dot| + |v| |omega|`; the chords' clearance minus that
     /// bounds the clearance over the whole hold.
-    pub fn predict(&self, s: &State, torques: Torques) -> Prediction {
+    ///
+    /// Against a body each node is checked at its own time: a segment against the disc grown
+    /// to its end, a brake's arc against the disc grown until the brake has the robot at rest.
+    /// `braking`: the candidate is the brake, and where it has the robot at rest no body
+    /// counts (a contact there is passive); every other candidate keeps clear of them at
+    /// every node, slow or not.
+    pub fn predict(&self, s: &State, torques: Torques, braking: bool) -> Prediction {
         let (v_dot, _) = accelerations_from_torques(&self.robot, torques);
         let f = rigid_body(&self.robot, torques);
         let mut lowest = (f64::INFINITY, None);
-        let mut keep = |c: (f64, Option<usize>)| {
+        let mut keep = |c: (f64, Option<Nearest>)| {
             if c.0 < lowest.0 {
                 lowest = c;
             }
         };
+        let moving = |a: &State| !braking || !self.rest.at_rest(a.v, a.omega);
+        let mut too_fast = false;
+        let mut tau = 0.0;
         let mut state = *s;
         let mut end_of_period = *s;
         let extension = self.hold - self.period;
@@ -152,38 +219,49 @@ impl Filter {
             let mut chords = (f64::INFINITY, None);
             for _ in 0..n {
                 let next = rk4(&state, h, &f);
-                let c = self.segment_clearance(&state, &next);
+                tau += h;
+                let c = self.segment_clearance(&state, &next, tau, moving(&state) || moving(&next));
                 if c.0 < chords.0 {
                     chords = c;
                 }
+                too_fast |= next.v.abs() > self.max_speed && next.v.abs() > s.v.abs();
                 fastest = fastest.max(next.v.abs());
                 fastest_turn = fastest_turn.max(next.omega.abs());
                 state = next;
                 // A brake may start at any node: the next pose captured late, a STOP, the
                 // plant's watchdog.
-                keep(self.brake_clearance(&state, h));
+                keep(self.brake_clearance(&state, h, tau, moving(&state)));
             }
             keep((chords.0 - chord_gap(h, v_dot, fastest, fastest_turn), chords.1));
             if part == 0 {
                 end_of_period = state;
             }
         }
-        Prediction { clearance: lowest.0, obstacle: lowest.1, end_of_period }
+        Prediction { clearance: lowest.0, nearest: lowest.1, too_fast, end_of_period }
     }
 
     /// The clearance of the brake's arc from `s`. The arc is exact; the next step's check of
     /// braking from here sees it through chords of length `h`, so it gives up twice their gap:
     /// what is verified now, passes then.
-    fn brake_clearance(&self, s: &State, h: f64) -> (f64, Option<usize>) {
+    ///
+    /// A body's disc is grown to `tau` (the node's time after the pose's capture) plus the
+    /// brake's time to rest: it holds every time the robot is on the arc. `moving`: bodies
+    /// count.
+    fn brake_clearance(&self, s: &State, h: f64, tau: f64, moving: bool) -> (f64, Option<Nearest>) {
         let arc = BrakeArc::new(&self.robot, s, self.limit, self.hold);
         let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
         let (brake_v_dot, _) = accelerations_from_torques(&self.robot, brake);
         let allowance = 2.0 * chord_gap(h, brake_v_dot, s.v.abs(), s.omega.abs());
-        self.discs()
+        let obstacles = self
+            .discs()
             .iter()
             .enumerate()
-            .map(|(i, d)| (arc.distance_to(d.centre) - d.radius - allowance, Some(i)))
-            .fold((f64::INFINITY, None), |a, b| if b.0 < a.0 { b } else { a })
+            .map(|(i, d)| (arc.distance_to(d.centre) - d.radius - allowance, Nearest::Obstacle(i)));
+        let at_rest = tau + self.rest.time_to_rest(&self.robot, s.v, s.omega, self.limit, self.hold);
+        let bodies = self.bodies().iter().enumerate().filter(|_| moving).map(|(i, r)| {
+            (arc.distance_to(r.centre) - r.grown(at_rest) - r.extra_margin - allowance, Nearest::Body(i))
+        });
+        lowest(obstacles.chain(bodies))
     }
 
     /// What a candidate must keep: the margin, or, if the robot was pushed inside it (a
@@ -211,23 +289,27 @@ impl Filter {
     ///
     /// `guaranteed` is the clearance the previous command's prediction guaranteed (infinite after
     /// a reset).
-    pub fn filter(&self, s: &State, nominal: Torques, guaranteed: f64) -> Filtered {
+    ///
+    /// `brake`: send the brake whatever the nominal (a body broke its declared speed).
+    pub fn filter(&self, s: &State, nominal: Torques, guaranteed: f64, brake_now: bool) -> Filtered {
         let required = self.required(guaranteed);
-        let safe = |p: &Prediction| p.clearance >= required;
+        let safe = |p: &Prediction| p.clearance >= required && !p.too_fast;
         let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
-        if !nominal.is_finite() {
+        let appeared_close = self.appeared_close(s, required);
+        if !nominal.is_finite() || brake_now || appeared_close {
             // Nothing to blend: a non-finite share of anything is not a torque.
-            let p = self.predict(s, brake);
+            let p = self.predict(s, brake, true);
             return Filtered {
                 torques: brake.scaled_within(self.limit),
                 blend: 0.0,
                 prediction: p,
-                limited_by: p.obstacle,
+                limited_by: p.obstacle(),
                 infeasible: !safe(&p),
+                appeared_close,
             };
         }
         let nominal = nominal.scaled_within(self.limit);
-        let first = self.predict(s, nominal);
+        let first = self.predict(s, nominal, false);
         if safe(&first) {
             return Filtered {
                 torques: nominal,
@@ -235,14 +317,15 @@ impl Filter {
                 prediction: first,
                 limited_by: None,
                 infeasible: false,
+                appeared_close,
             };
         }
         let (brake_v_dot, _) = accelerations_from_torques(&self.robot, brake);
         let (_, turn) = accelerations_from_torques(&self.robot, nominal);
         let turning = torques_from_accelerations(&self.robot, brake_v_dot, turn).scaled_within(self.limit);
-        let mut fallback = (turning, self.predict(s, turning));
+        let mut fallback = (turning, self.predict(s, turning, false));
         if !safe(&fallback.1) {
-            fallback = (brake, self.predict(s, brake));
+            fallback = (brake, self.predict(s, brake, true));
         }
         let infeasible = !safe(&fallback.1);
         let base = fallback.0;
@@ -256,7 +339,7 @@ impl Filter {
             let (mut lo, mut hi) = (0.0, 1.0);
             for _ in 0..self.bisections {
                 let mid = 0.5 * (lo + hi);
-                let p = self.predict(s, blend(mid));
+                let p = self.predict(s, blend(mid), false);
                 if safe(&p) {
                     lo = mid;
                     best = (mid, p);
@@ -269,8 +352,27 @@ impl Filter {
             torques: blend(best.0).scaled_within(self.limit),
             blend: best.0,
             prediction: best.1,
-            limited_by: first.obstacle,
+            limited_by: first.obstacle(),
             infeasible,
+            appeared_close,
         }
     }
+
+    /// A body first seen now whose disc is in the way of the robot's brake from `s` (counted:
+    /// the robot brakes).
+    fn appeared_close(&self, s: &State, required: f64) -> bool {
+        if self.rest.at_rest(s.v, s.omega) {
+            return false;
+        }
+        let arc = BrakeArc::new(&self.robot, s, self.limit, self.hold);
+        let at_rest = self.rest.time_to_rest(&self.robot, s.v, s.omega, self.limit, self.hold);
+        self.bodies()
+            .iter()
+            .any(|r| r.new && arc.distance_to(r.centre) - r.grown(at_rest) - r.extra_margin < required)
+    }
+}
+
+/// The least of some clearances, and what sets it.
+fn lowest(clearances: impl Iterator<Item = (f64, Nearest)>) -> (f64, Option<Nearest>) {
+    clearances.fold((f64::INFINITY, None), |a, (c, n)| if c < a.0 { (c, Some(n)) } else { a })
 }

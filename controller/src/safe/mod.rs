@@ -3,8 +3,10 @@
 //! [`backup`]), inside the per-wheel torque box.
 
 pub mod backup;
+pub mod bodies;
 pub mod filter;
 pub mod route;
+pub mod tracker;
 
 use filter::{Filter, Filtered};
 use route::{Route, Router};
@@ -18,6 +20,8 @@ pub struct SafeMode {
     limited_by: Option<usize>,
     /// The clearance the last command's prediction guaranteed [m].
     guaranteed: f64,
+    /// Brake at the next step whatever the nominal (a body broke its declared speed).
+    brake_next: bool,
 }
 
 impl SafeMode {
@@ -27,7 +31,14 @@ impl SafeMode {
             router: Router::new(scenario),
             limited_by: None,
             guaranteed: f64::INFINITY,
+            brake_next: false,
         }
+    }
+
+    /// The bodies the next step keeps clear of; `brake`: one of them broke its declared speed.
+    pub fn set_bodies(&mut self, reaches: &[bodies::Reach], brake: bool) {
+        self.filter.set_bodies(reaches);
+        self.brake_next = brake;
     }
 
     pub fn reset(&mut self) {
@@ -42,7 +53,7 @@ impl SafeMode {
     }
 
     pub fn filter(&mut self, s: &crate::model::State, nominal: crate::transform::Torques) -> Filtered {
-        let out = self.filter.filter(s, nominal, self.guaranteed);
+        let out = self.filter.filter(s, nominal, self.guaranteed, std::mem::take(&mut self.brake_next));
         self.limited_by = out.limited_by;
         self.guaranteed = out.prediction.clearance;
         out
