@@ -54,12 +54,28 @@ impl Plant {
     /// Integrates over `duration` with the torque held (zero-order hold), in equal RK4 substeps of
     /// at most `max_substep`.
     pub fn advance(&self, s: &State, applied: Torques, duration: f64, max_substep: f64) -> State {
+        self.advance_visiting(s, applied, duration, max_substep, |_, _| {})
+    }
+
+    /// [`Plant::advance`], calling `visit(h, state)` after each substep of length `h`.
+    pub fn advance_visiting(
+        &self,
+        s: &State,
+        applied: Torques,
+        duration: f64,
+        max_substep: f64,
+        mut visit: impl FnMut(f64, &State),
+    ) -> State {
         if duration <= 0.0 {
             return *s;
         }
         let n = (duration / max_substep).ceil().max(1.0) as u64;
         let h = duration / n as f64;
-        (0..n).fold(*s, |state, _| self.rk4(&state, applied, h))
+        (0..n).fold(*s, |state, _| {
+            let next = self.rk4(&state, applied, h);
+            visit(h, &next);
+            next
+        })
     }
 }
 

@@ -4,6 +4,7 @@
 //! ODrive.
 
 pub mod core;
+pub mod crowd;
 pub mod dynamics;
 pub mod emulator;
 pub mod montecarlo;

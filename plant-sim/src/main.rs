@@ -81,6 +81,21 @@ enum Command {
         #[arg(long)]
         replay: Option<u64>,
     },
+    /// The `safe` mode among moving people: every cell of `montecarlo::crowd::cells` (each
+    /// behaviour at each declared speed, the ways of seeing them, one cell faster than
+    /// declared), writes `runs.csv`, `summary.md` and `summary.json` into `--out`.
+    Crowd {
+        /// Gives the robot, the gains and the rates, as for `montecarlo`.
+        #[arg(long, default_value = "scenarios/paper-sim.toml")]
+        scenario: PathBuf,
+        /// Runs per cell.
+        #[arg(long, default_value_t = 100)]
+        n: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Renders the paper's figures (path, polar coordinates, diagnostics) as PNGs.
     Plot {
         /// Also needed with --from-csv: it gives the obstacles, the start and the goal (a
@@ -168,6 +183,13 @@ fn main() -> anyhow::Result<()> {
                 offline::write_csv(&path, &records).with_context(|| format!("writing {}", path.display()))?;
             }
             print!("{}", offline::summarize(&s, controller, &records).to_text());
+        }
+        Command::Crowd { scenario, n, seed, out } => {
+            let base = Scenario::load(&scenario)?;
+            let outcomes = montecarlo::crowd::run(&base, seed, n, &montecarlo::crowd::cells());
+            let summaries = montecarlo::crowd_report::summarize(&outcomes);
+            montecarlo::crowd_report::write(&out, &outcomes, &summaries, seed)?;
+            print!("{}", montecarlo::crowd_report::markdown(&summaries, seed));
         }
         Command::Montecarlo { scenario, n, seed, controllers, out, replay } => {
             let base = Scenario::load(&scenario)?;

@@ -10,6 +10,7 @@ use controller::{Controller, ControllerKind, Measurement};
 use scenario::Scenario;
 use serde::{Deserialize, Serialize};
 
+use crate::crowd::{Crowd, Sight};
 use crate::dynamics::{Plant, State};
 
 /// One control tick: the state at the tick (before the new command), the command and the
@@ -56,8 +57,20 @@ pub fn simulate(scenario: &Scenario, kind: ControllerKind, duration: f64) -> Vec
     simulate_timed(scenario, kind, duration).0
 }
 
-/// [`simulate`], and the wall time of each control step [ns].
+/// [`simulate`], and the wall time of each control step [ns]. The scenario's simulated bodies,
+/// if any, move and are seen with its noise (seed 0).
 pub fn simulate_timed(scenario: &Scenario, kind: ControllerKind, duration: f64) -> (Vec<Record>, Vec<u32>) {
+    let mut crowd = Crowd::new(scenario, 0, Sight::default(), 1.0);
+    simulate_with(scenario, kind, duration, crowd.as_mut())
+}
+
+/// [`simulate_timed`] with the bodies of `crowd`, which keeps the tally of their contacts.
+pub fn simulate_with(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    duration: f64,
+    mut crowd: Option<&mut Crowd>,
+) -> (Vec<Record>, Vec<u32>) {
     let mut controller = Controller::new(kind, scenario);
     let plant = Plant::new(scenario);
     let rate = scenario.timing.control_rate_hz;
@@ -69,6 +82,9 @@ pub fn simulate_timed(scenario: &Scenario, kind: ControllerKind, duration: f64) 
         let t = k as f64 / rate;
         let measurement =
             Measurement { x: state.x, y: state.y, theta: state.theta, v: state.v, omega: state.omega };
+        if let Some(c) = crowd.as_deref_mut() {
+            c.perceive((k as f64 * 1e9 / rate).round() as u64, &mut controller);
+        }
         let started = std::time::Instant::now();
         let out = controller.step(&measurement);
         step_ns.push(started.elapsed().as_nanos().min(u32::MAX as u128) as u32);
@@ -102,7 +118,11 @@ pub fn simulate_timed(scenario: &Scenario, kind: ControllerKind, duration: f64) 
             backup_infeasible: d.backup_infeasible,
         });
         let next = (k + 1) as f64 / rate;
-        state = plant.advance(&state, applied, next - t, scenario.timing.max_substep_s);
+        let max_substep = scenario.timing.max_substep_s;
+        state = match crowd.as_deref_mut() {
+            Some(c) => plant.advance_visiting(&state, applied, next - t, max_substep, |h, s| c.advance(h, s)),
+            None => plant.advance(&state, applied, next - t, max_substep),
+        };
     }
     (records, step_ns)
 }

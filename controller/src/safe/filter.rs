@@ -62,6 +62,8 @@ pub struct Prediction {
     pub clearance: f64,
     /// What bounds it.
     pub nearest: Option<Nearest>,
+    /// The least clearance from a body alone (infinite with none) [m], less its extra margin.
+    pub bodies_clearance: f64,
     /// The candidate speeds the robot up past `safe.max_speed_mps`: the speed others assume of
     /// it is a limit the filter enforces.
     pub too_fast: bool,
@@ -163,7 +165,7 @@ impl Filter {
     /// Least clearance of the segment `a -> b` ending `tau_b` after the pose's capture, and
     /// what sets it. Bodies count unless the robot rests at both ends of a brake (`moving`
     /// false): under a held torque the speeds are linear in time, so it rests all along.
-    fn segment_clearance(&self, a: &State, b: &State, tau_b: f64, moving: bool) -> (f64, Option<Nearest>) {
+    fn segment_clearance(&self, a: &State, b: &State, tau_b: f64, moving: bool) -> Lowest {
         let (pa, pb) = ([a.x, a.y], [b.x, b.y]);
         let obstacles = self
             .discs()
@@ -175,7 +177,7 @@ impl Filter {
             let d = Disc { centre: r.centre, radius: r.grown(tau_b) + r.extra_margin };
             (d.segment_clearance(pa, pb).0, Nearest::Body(i))
         });
-        lowest(obstacles.chain(bodies))
+        Lowest::of(obstacles.chain(bodies))
     }
 
     /// Holds `torques` from `s` for the period and on to the end of the hold (RK4 substeps), and
@@ -195,12 +197,7 @@ impl Filter {
     pub fn predict(&self, s: &State, torques: Torques, braking: bool) -> Prediction {
         let (v_dot, _) = accelerations_from_torques(&self.robot, torques);
         let f = rigid_body(&self.robot, torques);
-        let mut lowest = (f64::INFINITY, None);
-        let mut keep = |c: (f64, Option<Nearest>)| {
-            if c.0 < lowest.0 {
-                lowest = c;
-            }
-        };
+        let mut lowest = Lowest::NONE;
         let moving = |a: &State| !braking || !self.rest.at_rest(a.v, a.omega);
         let mut too_fast = false;
         let mut tau = 0.0;
@@ -216,28 +213,32 @@ impl Filter {
             let h = duration / n as f64;
             // |v| and |omega| are linear in time under a held torque: largest at a node.
             let (mut fastest, mut fastest_turn) = (state.v.abs(), state.omega.abs());
-            let mut chords = (f64::INFINITY, None);
+            let mut chords = Lowest::NONE;
             for _ in 0..n {
                 let next = rk4(&state, h, &f);
                 tau += h;
-                let c = self.segment_clearance(&state, &next, tau, moving(&state) || moving(&next));
-                if c.0 < chords.0 {
-                    chords = c;
-                }
+                chords
+                    .merge(self.segment_clearance(&state, &next, tau, moving(&state) || moving(&next)), 0.0);
                 too_fast |= next.v.abs() > self.max_speed && next.v.abs() > s.v.abs();
                 fastest = fastest.max(next.v.abs());
                 fastest_turn = fastest_turn.max(next.omega.abs());
                 state = next;
                 // A brake may start at any node: the next pose captured late, a STOP, the
                 // plant's watchdog.
-                keep(self.brake_clearance(&state, h, tau, moving(&state)));
+                lowest.merge(self.brake_clearance(&state, h, tau, moving(&state)), 0.0);
             }
-            keep((chords.0 - chord_gap(h, v_dot, fastest, fastest_turn), chords.1));
+            lowest.merge(chords, chord_gap(h, v_dot, fastest, fastest_turn));
             if part == 0 {
                 end_of_period = state;
             }
         }
-        Prediction { clearance: lowest.0, nearest: lowest.1, too_fast, end_of_period }
+        Prediction {
+            clearance: lowest.clearance,
+            nearest: lowest.nearest,
+            bodies_clearance: lowest.bodies,
+            too_fast,
+            end_of_period,
+        }
     }
 
     /// The clearance of the brake's arc from `s`. The arc is exact; the next step's check of
@@ -247,7 +248,7 @@ impl Filter {
     /// A body's disc is grown to `tau` (the node's time after the pose's capture) plus the
     /// brake's time to rest: it holds every time the robot is on the arc. `moving`: bodies
     /// count.
-    fn brake_clearance(&self, s: &State, h: f64, tau: f64, moving: bool) -> (f64, Option<Nearest>) {
+    fn brake_clearance(&self, s: &State, h: f64, tau: f64, moving: bool) -> Lowest {
         let arc = BrakeArc::new(&self.robot, s, self.limit, self.hold);
         let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
         let (brake_v_dot, _) = accelerations_from_torques(&self.robot, brake);
@@ -261,7 +262,7 @@ impl Filter {
         let bodies = self.bodies().iter().enumerate().filter(|_| moving).map(|(i, r)| {
             (arc.distance_to(r.centre) - r.grown(at_rest) - r.extra_margin - allowance, Nearest::Body(i))
         });
-        lowest(obstacles.chain(bodies))
+        Lowest::of(obstacles.chain(bodies))
     }
 
     /// What a candidate must keep: the margin, or, if the robot was pushed inside it (a
@@ -293,7 +294,11 @@ impl Filter {
     /// `brake`: send the brake whatever the nominal (a body broke its declared speed).
     pub fn filter(&self, s: &State, nominal: Torques, guaranteed: f64, brake_now: bool) -> Filtered {
         let required = self.required(guaranteed);
-        let safe = |p: &Prediction| p.clearance >= required && !p.too_fast;
+        // From a body every candidate keeps the whole margin: a guarantee that followed the
+        // noise of each new measurement down (as `required` may) would let the robot move in
+        // closer than the class's margin.
+        let keeps = self.margin - ROUNDING_M;
+        let safe = |p: &Prediction| p.clearance >= required && p.bodies_clearance >= keeps && !p.too_fast;
         let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
         let appeared_close = self.appeared_close(s, required);
         if !nominal.is_finite() || brake_now || appeared_close {
@@ -372,7 +377,33 @@ impl Filter {
     }
 }
 
-/// The least of some clearances, and what sets it.
-fn lowest(clearances: impl Iterator<Item = (f64, Nearest)>) -> (f64, Option<Nearest>) {
-    clearances.fold((f64::INFINITY, None), |a, (c, n)| if c < a.0 { (c, Some(n)) } else { a })
+/// The least of some clearances, what sets it, and the least of the bodies' alone.
+#[derive(Debug, Clone, Copy)]
+struct Lowest {
+    clearance: f64,
+    nearest: Option<Nearest>,
+    bodies: f64,
+}
+
+impl Lowest {
+    const NONE: Self = Self { clearance: f64::INFINITY, nearest: None, bodies: f64::INFINITY };
+
+    fn of(clearances: impl Iterator<Item = (f64, Nearest)>) -> Self {
+        let mut l = Self::NONE;
+        for (c, n) in clearances {
+            l.merge(Self { clearance: c, nearest: Some(n), bodies: f64::INFINITY }, 0.0);
+            if let Nearest::Body(_) = n {
+                l.bodies = l.bodies.min(c);
+            }
+        }
+        l
+    }
+
+    /// Takes in `other` less `gap`.
+    fn merge(&mut self, other: Self, gap: f64) {
+        if other.clearance - gap < self.clearance {
+            (self.clearance, self.nearest) = (other.clearance - gap, other.nearest);
+        }
+        self.bodies = self.bodies.min(other.bodies - gap);
+    }
 }

@@ -8,6 +8,9 @@ use scenario::{BodyClass, CaptureVolume, MAX_BODIES, Scenario};
 
 use crate::safe::bodies::Reach;
 
+/// How far back [`Track::anchor`] lies at least [ns].
+pub const ANCHOR_NS: u64 = 100_000_000;
+
 /// What became of one measurement of a body.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Seen {
@@ -48,6 +51,9 @@ struct Track {
     lost_after_ns: u64,
     /// The last accepted measurement: position and capture time.
     last: Option<([f64; 2], u64)>,
+    /// An older one, [`ANCHOR_NS`] to twice that before the last: a body a little faster than
+    /// declared stays inside the last disc within the noise's bound, not inside this one.
+    anchor: Option<([f64; 2], u64)>,
     /// The step from the measurement before it to the last.
     step: [f64; 2],
     lost: bool,
@@ -79,6 +85,7 @@ impl Tracker {
             extra_margin: 0.0,
             lost_after_ns: 0,
             last: None,
+            anchor: None,
             step: [0.0; 2],
             lost: false,
             left: false,
@@ -130,8 +137,12 @@ impl Tracker {
                     t.step = [p[0] - q[0], p[1] - q[1]];
                 }
                 t.new |= t.last.is_none() || t.lost || t.left;
+                let breach = matches!(seen, Seen::Breach { .. });
+                if breach || t.anchor.is_none_or(|(_, at)| capture_ns - at >= ANCHOR_NS) {
+                    t.anchor = Some((p, capture_ns));
+                }
                 (t.last, t.lost, t.left) = (Some((p, capture_ns)), false, false);
-                if let Seen::Breach { .. } = seen {
+                if breach {
                     self.counts.breaches += 1;
                     self.breached = true;
                 }
@@ -148,13 +159,15 @@ impl Tracker {
         if capture_ns > now_ns {
             return Seen::Refused(Refusal::FromTheFuture);
         }
-        let Some((q, at)) = t.last else { return Seen::Accepted };
+        let Some((_, at)) = t.last else { return Seen::Accepted };
         if capture_ns <= at {
             return Seen::Refused(Refusal::NotNewer);
         }
         // Both positions are within the error bound of the truth, which moved at most V dt.
-        let allowed = t.speed * (capture_ns - at) as f64 * 1e-9 + 2.0 * self.error_m;
-        let excess = (p[0] - q[0]).hypot(p[1] - q[1]) - allowed;
+        let excess = |(q, at): ([f64; 2], u64)| {
+            (p[0] - q[0]).hypot(p[1] - q[1]) - t.speed * (capture_ns - at) as f64 * 1e-9 - 2.0 * self.error_m
+        };
+        let excess = t.last.into_iter().chain(t.anchor).map(excess).fold(f64::NEG_INFINITY, f64::max);
         if excess > 0.0 { Seen::Breach { excess_m: excess } } else { Seen::Accepted }
     }
 

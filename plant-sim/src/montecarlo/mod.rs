@@ -4,6 +4,8 @@
 //! Scenario `i` draws from its own generator seeded by `(seed, i)`, so a result does not depend
 //! on the number of threads or on which other scenarios run.
 
+pub mod crowd;
+pub mod crowd_report;
 pub mod plot;
 pub mod report;
 
