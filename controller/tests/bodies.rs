@@ -152,7 +152,7 @@ fn no_contact_while_moving_with_a_person_crossing() {
             filter.set_bodies(&reaches[..n]);
             let nominal = Torques { left: 0.15, right: 0.15 };
             let out = filter.filter(&x, nominal, guaranteed, breach);
-            guaranteed = out.prediction.clearance;
+            guaranteed = out.prediction.obstacles_clearance;
             let f = rigid_body(&s.robot, out.torques);
             let h = PERIOD / 100.0;
             for i in 1..=100 {
@@ -189,7 +189,9 @@ fn a_body_faster_than_declared_is_a_breach() {
     else {
         panic!("not a breach")
     };
-    assert!((excess_m - 1e-3).abs() < 1e-12, "{excess_m}");
+    // 1 mm outside the last one's disc; against the first (the anchor) the two errors count
+    // once, not twice.
+    assert!((excess_m - (2.0 * e + 1e-3)).abs() < 1e-12, "{excess_m}");
     let mut out = [reach([0.0; 2], 0.0, 0.0); MAX_BODIES];
     assert!(t.reaches(20 * MS, &mut out).1, "the breach asks to brake");
     assert!(!t.reaches(20 * MS, &mut out).1, "once");
@@ -213,29 +215,45 @@ fn bad_measurements_are_refused_and_counted() {
 fn a_lost_body_keeps_growing_in_the_middle_and_leaves_at_the_edge() {
     let s = scenario();
     let lost_ns = (s.bodies.person.lost_after_ms * 1e6) as u64;
-    let mut t = Tracker::new(&s, &[BodyClass::Person, BodyClass::Person]);
+    let e = s.bodies.position_error_m;
+    let mut t = Tracker::new(&s, &[BodyClass::Person, BodyClass::Person, BodyClass::Person]);
     let x_edge = s.bodies.volume.x_max_m - 0.1;
-    // Body 0 in the middle, body 1 at the edge walking out.
-    t.observe(0, [0.0, 1.0], 0, 0);
-    t.observe(1, [x_edge - 0.01, 0.0], 0, 0);
-    t.observe(0, [0.0, 1.0], MS, MS);
-    t.observe(1, [x_edge, 0.0], MS, MS);
+    // Body 0 stands in the middle, body 1 walks out through the edge at 1 m/s, body 2 stands
+    // at the edge, its measurements jittering by the whole error bound towards the outside.
+    for k in 0..=2u64 {
+        let at = k * 100 * MS;
+        t.observe(0, [0.0, 1.0], at, at);
+        t.observe(1, [x_edge - 0.2 + 0.1 * k as f64, 0.0], at, at);
+        t.observe(2, [x_edge + if k % 2 == 1 { 2.0 * e } else { 0.0 }, 1.0], at, at);
+    }
+    let last = 200 * MS;
     let mut out = [reach([0.0; 2], 0.0, 0.0); MAX_BODIES];
-    let at = MS + lost_ns;
-    assert_eq!(t.reaches(at, &mut out).0, 2, "not lost at exactly lost_after_ms");
+    assert_eq!(t.reaches(last + lost_ns, &mut out).0, 3, "not lost at exactly lost_after_ms");
     assert_eq!((t.counts.lost, t.counts.left), (0, 0));
-    let (n, _) = t.reaches(at + 1, &mut out);
-    assert_eq!(n, 1, "the body at the edge has left");
-    assert_eq!((t.counts.lost, t.counts.left), (1, 1));
-    let grown = s.bodies.person.radius_m + s.bodies.position_error_m + 1.6 * (lost_ns + 1) as f64 * 1e-9;
+    let (n, _) = t.reaches(last + lost_ns + 1, &mut out);
+    assert_eq!(n, 2, "the body walking out has left, the one standing at the edge has not");
+    assert_eq!((t.counts.lost, t.counts.left), (2, 1));
+    let grown = s.bodies.person.radius_m + e + 1.6 * (lost_ns + 1) as f64 * 1e-9;
     assert_eq!(out[0].centre, [0.0, 1.0]);
     assert!((out[0].radius - grown).abs() < 1e-12, "{} vs {grown}", out[0].radius);
     // Seen again: new, and no longer lost.
-    t.observe(0, [0.0, 1.0], at + 2, at + 2);
-    let (n, _) = t.reaches(at + 2, &mut out);
-    assert!(n == 1 && out[0].new);
-    t.reaches(at + 3, &mut out);
+    let again = last + lost_ns + 2;
+    t.observe(0, [0.0, 1.0], again, again);
+    t.reaches(again, &mut out);
+    assert!(out[0].new);
+    t.reaches(again + 1, &mut out);
     assert!(!out[0].new);
+}
+
+#[test]
+fn a_body_captured_after_the_pose_grows_by_the_difference_too() {
+    let s = scenario();
+    let mut t = Tracker::new(&s, &[BodyClass::Robot]);
+    t.observe(0, [1.0, 1.0], 10 * MS, 10 * MS);
+    let mut out = [reach([0.0; 2], 0.0, 0.0); MAX_BODIES];
+    t.reaches(4 * MS, &mut out);
+    let want = s.bodies.robot.radius_m + s.bodies.position_error_m + s.bodies.robot.max_speed_mps * 0.006;
+    assert!((out[0].radius - want).abs() < 1e-12, "{} vs {want}", out[0].radius);
 }
 
 #[test]

@@ -118,14 +118,15 @@ impl CaptureVolume {
         non_negative(s, "edge_m", self.edge_m)
     }
 
-    /// Whether `p` lies within `edge_m` of the boundary (inside or out) and a step `step` from
-    /// there points out of the volume.
-    pub fn leaving(&self, p: [f64; 2], step: [f64; 2]) -> bool {
+    /// Whether `p` lies within `edge_m` of the boundary (inside or out) and the body's last
+    /// move `step` took it more than `noise` [m] towards that boundary (a body standing at the
+    /// edge, its measurements jittering, is not leaving).
+    pub fn leaving(&self, p: [f64; 2], step: [f64; 2], noise: f64) -> bool {
         let e = self.edge_m;
-        (p[0] <= self.x_min_m + e && step[0] < 0.0)
-            || (p[0] >= self.x_max_m - e && step[0] > 0.0)
-            || (p[1] <= self.y_min_m + e && step[1] < 0.0)
-            || (p[1] >= self.y_max_m - e && step[1] > 0.0)
+        (p[0] <= self.x_min_m + e && step[0] < -noise)
+            || (p[0] >= self.x_max_m - e && step[0] > noise)
+            || (p[1] <= self.y_min_m + e && step[1] < -noise)
+            || (p[1] >= self.y_max_m - e && step[1] > noise)
     }
 
     pub fn contains(&self, p: [f64; 2]) -> bool {

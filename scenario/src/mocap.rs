@@ -165,6 +165,9 @@ impl Vrpn {
     fn validate(&self, s: &str, robot_id: u32) -> Check {
         let server = vrpn::client::Server::parse(&self.server).map_err(|e| (format!("{s}.server"), e))?;
         require(!self.tracker.is_empty(), s, "tracker", || "must name the robot's tracker".into())?;
+        require(self.others.len() <= crate::MAX_BODIES, s, "others", || {
+            format!("at most {} bodies are supported, got {}", crate::MAX_BODIES, self.others.len())
+        })?;
         for (i, b) in self.others.iter().enumerate() {
             let key = format!("others[{i}]");
             require(!b.tracker.is_empty(), s, &format!("{key}.tracker"), || "must not be empty".into())?;

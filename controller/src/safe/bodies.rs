@@ -64,8 +64,9 @@ impl Rest {
     /// Both speeds decay by one factor `g(t)` (proportional braking). While more than `hold` of
     /// braking remains, the torque stays and `g = 1 - t / t_s`, down to `g_h = hold / t_s`
     /// after `t_s - hold`. Then each re-plan holds `-v / hold` for at most a period `p`: `g`
-    /// falls by `1 - p / hold` per re-plan and not at all in between, so `g <= g_h exp(-(t -
-    /// p) / hold)`. At rest once `g <= g_r`, the share of today's speeds that is rest speed.
+    /// falls by `1 - p / hold` per re-plan (and, counted here as not at all, in between), so
+    /// `g <= g_h exp(-(t - p) / hold)`. At rest once `g <= g_r`, the share of today's speeds
+    /// that is rest speed. A re-plan later than a period but within `hold` only brakes harder.
     pub fn time_to_rest(&self, robot: &scenario::Robot, v: f64, omega: f64, limit: f64, hold: f64) -> f64 {
         let fastest = v.abs().max(omega.abs() * self.axle);
         if fastest <= self.speed {

@@ -62,7 +62,9 @@ pub struct Prediction {
     pub clearance: f64,
     /// What bounds it.
     pub nearest: Option<Nearest>,
-    /// The least clearance from a body alone (infinite with none) [m], less its extra margin.
+    /// The least clearance from the obstacles alone, and from the bodies alone (less their
+    /// extra margins) [m]; infinite with none.
+    pub obstacles_clearance: f64,
     pub bodies_clearance: f64,
     /// The candidate speeds the robot up past `safe.max_speed_mps`: the speed others assume of
     /// it is a limit the filter enforces.
@@ -235,6 +237,7 @@ impl Filter {
         Prediction {
             clearance: lowest.clearance,
             nearest: lowest.nearest,
+            obstacles_clearance: lowest.obstacles,
             bodies_clearance: lowest.bodies,
             too_fast,
             end_of_period,
@@ -298,9 +301,10 @@ impl Filter {
         // noise of each new measurement down (as `required` may) would let the robot move in
         // closer than the class's margin.
         let keeps = self.margin - ROUNDING_M;
-        let safe = |p: &Prediction| p.clearance >= required && p.bodies_clearance >= keeps && !p.too_fast;
+        let safe =
+            |p: &Prediction| p.obstacles_clearance >= required && p.bodies_clearance >= keeps && !p.too_fast;
         let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
-        let appeared_close = self.appeared_close(s, required);
+        let appeared_close = self.appeared_close(s, keeps);
         if !nominal.is_finite() || brake_now || appeared_close {
             // Nothing to blend: a non-finite share of anything is not a torque.
             let p = self.predict(s, brake, true);
@@ -363,8 +367,8 @@ impl Filter {
         }
     }
 
-    /// A body first seen now whose disc is in the way of the robot's brake from `s` (counted:
-    /// the robot brakes).
+    /// A body first seen now whose disc is in the way of the robot's brake from `s`, within
+    /// `required` (counted: the robot brakes).
     fn appeared_close(&self, s: &State, required: f64) -> bool {
         if self.rest.at_rest(s.v, s.omega) {
             return false;
@@ -382,19 +386,22 @@ impl Filter {
 struct Lowest {
     clearance: f64,
     nearest: Option<Nearest>,
+    obstacles: f64,
     bodies: f64,
 }
 
 impl Lowest {
-    const NONE: Self = Self { clearance: f64::INFINITY, nearest: None, bodies: f64::INFINITY };
+    const NONE: Self =
+        Self { clearance: f64::INFINITY, nearest: None, obstacles: f64::INFINITY, bodies: f64::INFINITY };
 
     fn of(clearances: impl Iterator<Item = (f64, Nearest)>) -> Self {
         let mut l = Self::NONE;
         for (c, n) in clearances {
-            l.merge(Self { clearance: c, nearest: Some(n), bodies: f64::INFINITY }, 0.0);
-            if let Nearest::Body(_) = n {
-                l.bodies = l.bodies.min(c);
-            }
+            let (obstacles, bodies) = match n {
+                Nearest::Obstacle(_) => (c, f64::INFINITY),
+                Nearest::Body(_) => (f64::INFINITY, c),
+            };
+            l.merge(Self { clearance: c, nearest: Some(n), obstacles, bodies }, 0.0);
         }
         l
     }
@@ -404,6 +411,7 @@ impl Lowest {
         if other.clearance - gap < self.clearance {
             (self.clearance, self.nearest) = (other.clearance - gap, other.nearest);
         }
+        self.obstacles = self.obstacles.min(other.obstacles - gap);
         self.bodies = self.bodies.min(other.bodies - gap);
     }
 }

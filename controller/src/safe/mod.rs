@@ -38,7 +38,8 @@ impl SafeMode {
     /// The bodies the next step keeps clear of; `brake`: one of them broke its declared speed.
     pub fn set_bodies(&mut self, reaches: &[bodies::Reach], brake: bool) {
         self.filter.set_bodies(reaches);
-        self.brake_next = brake;
+        // A breach stands until a step has braked for it.
+        self.brake_next |= brake;
     }
 
     pub fn reset(&mut self) {
@@ -55,7 +56,7 @@ impl SafeMode {
     pub fn filter(&mut self, s: &crate::model::State, nominal: crate::transform::Torques) -> Filtered {
         let out = self.filter.filter(s, nominal, self.guaranteed, std::mem::take(&mut self.brake_next));
         self.limited_by = out.limited_by;
-        self.guaranteed = out.prediction.clearance;
+        self.guaranteed = out.prediction.obstacles_clearance;
         out
     }
 }

@@ -8,7 +8,7 @@ use scenario::{BodyClass, CaptureVolume, MAX_BODIES, Scenario};
 
 use crate::safe::bodies::Reach;
 
-/// How far back [`Track::anchor`] lies at least [ns].
+/// How far apart a body's anchors lie at least [ns] (`Track::anchors`).
 pub const ANCHOR_NS: u64 = 100_000_000;
 
 /// What became of one measurement of a body.
@@ -51,10 +51,13 @@ struct Track {
     lost_after_ns: u64,
     /// The last accepted measurement: position and capture time.
     last: Option<([f64; 2], u64)>,
-    /// An older one, [`ANCHOR_NS`] to twice that before the last: a body a little faster than
-    /// declared stays inside the last disc within the noise's bound, not inside this one.
-    anchor: Option<([f64; 2], u64)>,
-    /// The step from the measurement before it to the last.
+    /// Older measurements, `[older, newer]`, at least [`ANCHOR_NS`] apart; the newer is
+    /// replaced (and becomes the older) once the last is that much after it. A body a little
+    /// faster than declared stays inside the last one's disc within the noise, not inside the
+    /// older's.
+    anchors: [Option<([f64; 2], u64)>; 2],
+    /// How far the body moved between its anchors, over at least [`ANCHOR_NS`]: where it was
+    /// heading, well above the noise of one frame.
     step: [f64; 2],
     lost: bool,
     left: bool,
@@ -85,7 +88,7 @@ impl Tracker {
             extra_margin: 0.0,
             lost_after_ns: 0,
             last: None,
-            anchor: None,
+            anchors: [None; 2],
             step: [0.0; 2],
             lost: false,
             left: false,
@@ -133,13 +136,17 @@ impl Tracker {
             Seen::Accepted | Seen::Breach { .. } => {
                 self.counts.accepted += 1;
                 let t = &mut self.tracks[i];
-                if let Some((q, _)) = t.last {
-                    t.step = [p[0] - q[0], p[1] - q[1]];
-                }
                 t.new |= t.last.is_none() || t.lost || t.left;
                 let breach = matches!(seen, Seen::Breach { .. });
-                if breach || t.anchor.is_none_or(|(_, at)| capture_ns - at >= ANCHOR_NS) {
-                    t.anchor = Some((p, capture_ns));
+                if breach {
+                    // The old measurements belong to a speed the body does not keep.
+                    t.anchors = [None, Some((p, capture_ns))];
+                    t.step = [0.0; 2];
+                } else if t.anchors[1].is_none_or(|(_, at)| capture_ns - at >= ANCHOR_NS) {
+                    t.anchors = [t.anchors[1], Some((p, capture_ns))];
+                    if let Some((q, _)) = t.anchors[0] {
+                        t.step = [p[0] - q[0], p[1] - q[1]];
+                    }
                 }
                 (t.last, t.lost, t.left) = (Some((p, capture_ns)), false, false);
                 if breach {
@@ -167,7 +174,8 @@ impl Tracker {
         let excess = |(q, at): ([f64; 2], u64)| {
             (p[0] - q[0]).hypot(p[1] - q[1]) - t.speed * (capture_ns - at) as f64 * 1e-9 - 2.0 * self.error_m
         };
-        let excess = t.last.into_iter().chain(t.anchor).map(excess).fold(f64::NEG_INFINITY, f64::max);
+        let older = t.anchors[0].or(t.anchors[1]);
+        let excess = t.last.into_iter().chain(older).map(excess).fold(f64::NEG_INFINITY, f64::max);
         if excess > 0.0 { Seen::Breach { excess_m: excess } } else { Seen::Accepted }
     }
 
@@ -182,9 +190,11 @@ impl Tracker {
             let (centre, radius) = match t.last {
                 None => ([0.0; 2], f64::INFINITY),
                 Some((p, seen_ns)) => {
-                    let age_ns = at_ns.saturating_sub(seen_ns);
+                    // A body captured after the robot's pose could have been anywhere within
+                    // its speed's reach of it at the pose's capture too.
+                    let age_ns = at_ns.abs_diff(seen_ns);
                     if age_ns > t.lost_after_ns && !t.lost && !t.left {
-                        if self.volume.leaving(p, t.step) {
+                        if self.volume.leaving(p, t.step, 2.0 * self.error_m) {
                             t.left = true;
                             self.counts.left += 1;
                         } else {

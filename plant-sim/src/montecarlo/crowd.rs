@@ -16,6 +16,8 @@ use crate::offline::simulate_with;
 /// How a cell's bodies move. The names are declared here once.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Behaviour {
+    /// Standing on the way (declared as fast as the cell's speed all the same).
+    Standing,
     /// Across the robot's way and on, at a random point of it.
     Crossing,
     /// In a straight line through the middle of the way.
@@ -29,11 +31,12 @@ pub enum Behaviour {
 }
 
 impl Behaviour {
-    pub const ALL: [Behaviour; 5] =
-        [Self::Crossing, Self::Straight, Self::Waypoints, Self::RandomWalk, Self::Pursuer];
+    pub const ALL: [Behaviour; 6] =
+        [Self::Standing, Self::Crossing, Self::Straight, Self::Waypoints, Self::RandomWalk, Self::Pursuer];
 
     pub fn name(self) -> &'static str {
         match self {
+            Self::Standing => "standing",
             Self::Crossing => "crossing",
             Self::Straight => "straight",
             Self::Waypoints => "waypoints",
@@ -141,6 +144,11 @@ pub fn draw_cell(base: &Scenario, seed: u64, cell: &Cell, index: u64) -> Scenari
     };
     while s.bodies.simulated.len() < count {
         let motion = match cell.behaviour {
+            Behaviour::Standing => Motion::Waypoints {
+                points_m: vec![way(rng.random_range(0.3..0.7), rng.random_range(-0.3..0.3))],
+                speed_mps: 0.0,
+                cyclic: false,
+            },
             Behaviour::Crossing => {
                 let (f, side) = (rng.random_range(0.2..0.8), if rng.random_bool(0.5) { 1.0 } else { -1.0 });
                 let points_m = vec![way(f, side * rng.random_range(1.5..4.0)), way(f, -side * 5.0)];
