@@ -208,14 +208,14 @@ impl Crowd {
         if self.past.len() > self.sight.latency_ticks as usize {
             let (captured_ns, truth) = self.past.pop_front().expect("not empty");
             let at = captured_ns as f64 * 1e-9;
-            for i in 0..self.scripts.len() {
+            for (i, p) in truth.iter().enumerate().take(self.scripts.len()) {
                 let occluded =
                     self.sight.occlusions.iter().any(|&(b, from, to)| b == i && (from..to).contains(&at));
                 if occluded || self.rng.random_bool(self.sight.drop_share) {
                     continue;
                 }
                 let e = self.error();
-                self.tracker.observe(i, [truth[i][0] + e[0], truth[i][1] + e[1]], captured_ns, t_ns);
+                self.tracker.observe(i, [p[0] + e[0], p[1] + e[1]], captured_ns, t_ns);
             }
         }
         let mut reaches =

@@ -144,11 +144,12 @@ pub fn draw_cell(base: &Scenario, seed: u64, cell: &Cell, index: u64) -> Scenari
     };
     while s.bodies.simulated.len() < count {
         let motion = match cell.behaviour {
-            Behaviour::Standing => Motion::Waypoints {
-                points_m: vec![way(rng.random_range(0.3..0.7), rng.random_range(-0.3..0.3))],
-                speed_mps: 0.0,
-                cyclic: false,
-            },
+            Behaviour::Standing => {
+                let on_way = way(rng.random_range(0.3..0.7), rng.random_range(-0.3..0.3));
+                // A way too short to stand on that far from both ends: beside its middle.
+                let at = if far(on_way) { on_way } else { way(0.5, clear + 0.1) };
+                Motion::Waypoints { points_m: vec![at], speed_mps: 0.0, cyclic: false }
+            }
             Behaviour::Crossing => {
                 let (f, side) = (rng.random_range(0.2..0.8), if rng.random_bool(0.5) { 1.0 } else { -1.0 });
                 let points_m = vec![way(f, side * rng.random_range(1.5..4.0)), way(f, -side * 5.0)];
