@@ -115,14 +115,6 @@ impl Tracker {
         }
     }
 
-    pub fn len(&self) -> usize {
-        self.n
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.n == 0
-    }
-
     /// Every declared body has been seen: until then the robot does not move.
     pub fn all_seen(&self) -> bool {
         self.tracks[..self.n].iter().all(|t| t.last.is_some())
