@@ -261,8 +261,14 @@ impl Filter {
             .iter()
             .enumerate()
             .map(|(i, d)| (arc.distance_to(d.centre) - d.radius - allowance, Nearest::Obstacle(i)));
-        let at_rest = tau + self.rest.time_to_rest(&self.robot, s.v, s.omega, self.limit, self.hold);
-        let bodies = self.bodies().iter().enumerate().filter(|_| moving).map(|(i, r)| {
+        let checked = if moving { self.bodies() } else { &[] };
+        // The time to rest only where a body needs it: no cost without bodies.
+        let at_rest = if checked.is_empty() {
+            0.0
+        } else {
+            tau + self.rest.time_to_rest(&self.robot, s.v, s.omega, self.limit, self.hold)
+        };
+        let bodies = checked.iter().enumerate().map(|(i, r)| {
             (arc.distance_to(r.centre) - r.grown(at_rest) - r.extra_margin - allowance, Nearest::Body(i))
         });
         Lowest::of(obstacles.chain(bodies))
@@ -294,7 +300,7 @@ impl Filter {
     /// `guaranteed` is the clearance the previous command's prediction guaranteed (infinite after
     /// a reset).
     ///
-    /// `brake`: send the brake whatever the nominal (a body broke its declared speed).
+    /// `brake_now`: send the brake whatever the nominal (a body broke its declared speed).
     pub fn filter(&self, s: &State, nominal: Torques, guaranteed: f64, brake_now: bool) -> Filtered {
         let required = self.required(guaranteed);
         // From a body every candidate keeps the whole margin: a guarantee that followed the
