@@ -7,15 +7,16 @@
 //! 1. deadlines, against the state before this wake-up: a daemon woken late (held up, or the
 //!    machine paused) has missed the deadline itself, whatever waits in its queue;
 //! 2. every waiting pose, each stamped as it is taken (before anything else delays it);
-//! 3. every waiting wheel feedback;
-//! 4. the control step for the newest accepted pose, its compute time, its command sealed and
+//! 3. every waiting frame of the other bodies, where the scenario declares some;
+//! 4. every waiting wheel feedback;
+//! 5. the control step for the newest accepted pose, its compute time, its command sealed and
 //!    published;
-//! 5. deadlines again (a STOP the step asked for, or one due meanwhile);
-//! 6. the status snapshot, at its rate.
+//! 6. deadlines again (a STOP the step asked for, or one due meanwhile);
+//! 7. the status snapshot, at its rate.
 
 #![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
 
-use ipc_types::messages::{ActuatorFeedback, MocapPose, TorqueCommand};
+use ipc_types::messages::{ActuatorFeedback, BodiesFrame, MocapPose, TorqueCommand};
 use scenario::Scenario;
 
 use crate::events::{Snapshot, Telemetry};
@@ -33,6 +34,9 @@ pub trait DaemonIo {
     /// The next waiting wheel feedback of this run's plant or actuator and the instant it was
     /// taken, if any.
     fn next_feedback(&mut self) -> Option<(ActuatorFeedback, u64)>;
+    /// The next waiting frame of the other tracked bodies of this run's bridge and the instant
+    /// it was taken, if any.
+    fn next_bodies(&mut self) -> Option<(BodiesFrame, u64)>;
     /// Publishes a sealed command.
     fn publish(&mut self, cmd: &TorqueCommand);
     /// Hands an event to telemetry.
@@ -51,6 +55,7 @@ pub trait DaemonIo {
 pub struct TransportCounts {
     pub poses_from_unpaired: u64,
     pub feedback_from_unpaired: u64,
+    pub bodies_from_unpaired: u64,
     pub telemetry_dropped: u64,
 }
 
@@ -110,6 +115,11 @@ impl DaemonCore {
             self.last_pose_ns = received;
             self.safety.pose(&pose, received, &mut |e| io.telemetry(e));
         }
+        if self.safety.takes_bodies() {
+            while let Some((frame, received)) = io.next_bodies() {
+                self.safety.bodies(&frame, received, &mut |e| io.telemetry(e));
+            }
+        }
         while let Some((fb, received)) = io.next_feedback() {
             self.safety.feedback(fb, received, &mut |e| io.telemetry(e));
         }
@@ -152,10 +162,12 @@ impl DaemonCore {
         let t = io.transport_counts();
         Snapshot {
             counters: *self.safety.counters(),
+            bodies: self.safety.body_tally(),
             commands_published: self.published,
             telemetry_dropped: t.telemetry_dropped,
             poses_from_unpaired: t.poses_from_unpaired,
             feedback_from_unpaired: t.feedback_from_unpaired,
+            bodies_from_unpaired: t.bodies_from_unpaired,
             mode: self.safety.mode() as u8,
             stop_reason: self.safety.stop_reason() as u8,
             at_ns,

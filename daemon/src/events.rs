@@ -29,6 +29,23 @@ pub struct Counters {
     pub backup_infeasible: u64,
 }
 
+/// What the daemon counts of the other tracked bodies (`docs/bodies.md`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct BodyTally {
+    pub bodies_accepted: u64,
+    /// Measurements refused (not finite, from the future, not newer than the body's last, of
+    /// an undeclared body) and whole frames refused (a wrong layout or count).
+    pub bodies_refused: u64,
+    /// Measurements outside the disc the body's declared speed allows: the robot braked.
+    pub body_breaches: u64,
+    /// Bodies gone unseen past their class's `lost_after_ms` inside the volume (their discs
+    /// keep growing), and at its edge moving out (they left).
+    pub bodies_lost: u64,
+    pub bodies_left: u64,
+    /// Steps that braked for a body first seen (or seen again) in the way of the brake.
+    pub bodies_appeared_close: u64,
+}
+
 /// What the core tells its telemetry thread. `Copy`, so handing it over never allocates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Telemetry {
@@ -57,6 +74,19 @@ pub enum Telemetry {
         detected_ns: u64,
         periods: u64,
     },
+    /// A bodies frame refused whole (`body_id` none), or one body's measurement in it.
+    BodiesRefused {
+        frame: u64,
+        body_id: Option<u32>,
+        why: &'static str,
+        at_ns: u64,
+    },
+    /// A body measured `excess_m` outside the disc its declared speed allows.
+    BodyBreach {
+        body_id: u32,
+        excess_m: f64,
+        at_ns: u64,
+    },
     /// The loop's counters, sent at the status rate.
     Snapshot(Snapshot),
     /// What the shell gave the core (sent by the shell, never by the core): the journal a replay
@@ -69,11 +99,14 @@ pub enum Telemetry {
 pub struct Snapshot {
     #[serde(flatten)]
     pub counters: Counters,
+    #[serde(flatten)]
+    pub bodies: BodyTally,
     pub commands_published: u64,
     pub telemetry_dropped: u64,
     /// Samples refused because a publisher other than this run's bridge (or plant) sent them.
     pub poses_from_unpaired: u64,
     pub feedback_from_unpaired: u64,
+    pub bodies_from_unpaired: u64,
     #[serde(skip)]
     pub mode: u8,
     #[serde(skip)]
@@ -98,6 +131,8 @@ pub enum Input {
     Pose(Option<Taken>),
     /// A wheel feedback taken, or none left.
     Feedback(Option<Taken>),
+    /// A bodies frame taken, or none left (asked only where the scenario declares bodies).
+    Bodies(Option<Taken>),
 }
 
 /// A sample the core took: named as its recording names it (a pose by its frame and publish

@@ -12,7 +12,7 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, bail};
-use ipc_types::messages::{ActuatorFeedback, MocapPose, TorqueCommand};
+use ipc_types::messages::{ActuatorFeedback, BodiesFrame, MocapPose, TorqueCommand};
 use scenario::Scenario;
 
 use crate::core::{DaemonCore, DaemonIo, TransportCounts};
@@ -29,6 +29,8 @@ const POSE: u8 = 3;
 const NO_POSE: u8 = 4;
 const FEEDBACK: u8 = 5;
 const NO_FEEDBACK: u8 = 6;
+const BODIES: u8 = 7;
+const NO_BODIES: u8 = 8;
 
 /// Appends one record.
 pub fn write(w: &mut impl Write, input: &Input) -> std::io::Result<()> {
@@ -50,6 +52,8 @@ pub fn write(w: &mut impl Write, input: &Input) -> std::io::Result<()> {
         Input::Pose(None) => w.write_all(&[NO_POSE]),
         Input::Feedback(Some(t)) => taken(w, FEEDBACK, t),
         Input::Feedback(None) => w.write_all(&[NO_FEEDBACK]),
+        Input::Bodies(Some(t)) => taken(w, BODIES, t),
+        Input::Bodies(None) => w.write_all(&[NO_BODIES]),
     }
 }
 
@@ -76,6 +80,8 @@ pub fn read(path: &Path) -> anyhow::Result<Vec<Input>> {
             NO_POSE => Some(Input::Pose(None)),
             FEEDBACK => taken(&mut at, &mut word).map(|t| Input::Feedback(Some(t))),
             NO_FEEDBACK => Some(Input::Feedback(None)),
+            BODIES => taken(&mut at, &mut word).map(|t| Input::Bodies(Some(t))),
+            NO_BODIES => Some(Input::Bodies(None)),
             other => bail!("{}: unknown record {other} at byte {}", path.display(), at - 1),
         };
         match input {
@@ -91,6 +97,7 @@ pub fn read(path: &Path) -> anyhow::Result<Vec<Input>> {
 pub struct Recorded {
     pub poses: BTreeMap<SampleId, MocapPose>,
     pub feedback: BTreeMap<SampleId, ActuatorFeedback>,
+    pub bodies: BTreeMap<SampleId, BodiesFrame>,
 }
 
 /// Feeds `inputs` back to a new core of `kind` on `scenario`, with the messages of `recorded`;
@@ -146,13 +153,23 @@ impl Replay<'_> {
         }
     }
 
+    /// The sample the journal says the core took next (`Some(None)` from `pick`: none was
+    /// left), looked up in the recording.
     fn sample<T: Copy>(
         &mut self,
         what: &str,
-        taken: Taken,
-        from: &BTreeMap<SampleId, T>,
+        pick: fn(Input) -> Option<Option<Taken>>,
+        from: fn(&Recorded) -> &BTreeMap<SampleId, T>,
     ) -> Option<(T, u64)> {
-        match from.get(&taken.id) {
+        let next = self.next(what);
+        let taken = match next.and_then(pick) {
+            Some(taken) => taken?,
+            None => {
+                self.mismatch(what, next);
+                return None;
+            }
+        };
+        match from(self.recorded).get(&taken.id) {
             Some(s) => Some((*s, taken.at_ns)),
             None => {
                 if self.error.is_none() {
@@ -176,31 +193,23 @@ impl DaemonIo for Replay<'_> {
     }
 
     fn next_pose(&mut self) -> Option<(MocapPose, u64)> {
-        match self.next("a pose") {
-            Some(Input::Pose(Some(t))) => {
-                let recorded = self.recorded;
-                self.sample("pose", t, &recorded.poses)
-            }
-            Some(Input::Pose(None)) => None,
-            other => {
-                self.mismatch("a pose", other);
-                None
-            }
-        }
+        self.sample("a pose", |i| if let Input::Pose(t) = i { Some(t) } else { None }, |r| &r.poses)
     }
 
     fn next_feedback(&mut self) -> Option<(ActuatorFeedback, u64)> {
-        match self.next("a feedback") {
-            Some(Input::Feedback(Some(t))) => {
-                let recorded = self.recorded;
-                self.sample("feedback", t, &recorded.feedback)
-            }
-            Some(Input::Feedback(None)) => None,
-            other => {
-                self.mismatch("a feedback", other);
-                None
-            }
-        }
+        self.sample(
+            "a feedback",
+            |i| if let Input::Feedback(t) = i { Some(t) } else { None },
+            |r| &r.feedback,
+        )
+    }
+
+    fn next_bodies(&mut self) -> Option<(BodiesFrame, u64)> {
+        self.sample(
+            "a bodies frame",
+            |i| if let Input::Bodies(t) = i { Some(t) } else { None },
+            |r| &r.bodies,
+        )
     }
 
     fn publish(&mut self, cmd: &TorqueCommand) {
@@ -230,6 +239,8 @@ mod tests {
             Input::Pose(None),
             Input::Feedback(Some(t)),
             Input::Feedback(None),
+            Input::Bodies(Some(t)),
+            Input::Bodies(None),
             Input::Shutdown,
         ];
         let mut bytes = Vec::new();

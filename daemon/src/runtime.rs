@@ -14,7 +14,9 @@ use std::time::Duration;
 use anyhow::Context;
 use crossbeam_channel::TrySendError;
 use ipc_types::clock::{monotonic_ns, spin_then_block};
-use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, MocapPose, StopReason, TorqueCommand};
+use ipc_types::messages::{
+    ActuatorFeedback, BodiesFrame, CommandMode, Message, MocapPose, StopReason, TorqueCommand,
+};
 use ipc_types::nodes;
 use ipc_types::services::{Ipc, IpcError, Receiver, Sender};
 use scenario::{Scenario, WaitStrategy};
@@ -72,6 +74,7 @@ pub fn run_observed(
     // Paired: only this run's bridge and plant are listened to (ipc_types::services).
     let poses = ipc.receiver_from::<MocapPose>(nodes::MOCAP_BRIDGE)?;
     let feedback = ipc.receiver_from::<ActuatorFeedback>(scenario.hardware.interface.feedback_node())?;
+    let bodies = ipc.receiver_from::<BodiesFrame>(nodes::MOCAP_BRIDGE)?;
 
     let d = &scenario.daemon;
     let (tx, rx) = crossbeam_channel::bounded(d.telemetry_capacity);
@@ -82,6 +85,7 @@ pub fn run_observed(
     let mut shell = Shell {
         poses: &poses,
         feedback: &feedback,
+        bodies: &bodies,
         commands: &commands,
         tx,
         dropped: 0,
@@ -125,6 +129,7 @@ impl Drop for StopOnExit<'_> {
 struct Shell<'a> {
     poses: &'a Receiver<MocapPose>,
     feedback: &'a Receiver<ActuatorFeedback>,
+    bodies: &'a Receiver<BodiesFrame>,
     commands: &'a Sender<TorqueCommand>,
     tx: crossbeam_channel::Sender<Telemetry>,
     dropped: u64,
@@ -182,6 +187,12 @@ impl DaemonIo for Shell<'_> {
         taken
     }
 
+    fn next_bodies(&mut self) -> Option<(BodiesFrame, u64)> {
+        let taken = self.take(|s| s.bodies);
+        self.journal(Input::Bodies(taken.map(|(f, at_ns)| Taken { id: bodies_id(&f), at_ns })));
+        taken
+    }
+
     fn publish(&mut self, cmd: &TorqueCommand) {
         if let Err(e) = self.commands.send(cmd) {
             self.error.get_or_insert(e);
@@ -209,6 +220,7 @@ impl DaemonIo for Shell<'_> {
         TransportCounts {
             poses_from_unpaired: self.poses.refused(),
             feedback_from_unpaired: self.feedback.refused(),
+            bodies_from_unpaired: self.bodies.refused(),
             telemetry_dropped: self.dropped,
         }
     }
@@ -217,6 +229,11 @@ impl DaemonIo for Shell<'_> {
 /// A pose's name in a recording: its frame and publish stamp.
 pub fn pose_id(p: &MocapPose) -> SampleId {
     SampleId { number: p.frame, stamp_ns: p.publish_time_ns }
+}
+
+/// A bodies frame's name in a recording: its frame and publish stamp.
+pub fn bodies_id(f: &BodiesFrame) -> SampleId {
+    SampleId { number: f.frame, stamp_ns: f.publish_time_ns }
 }
 
 /// A feedback's name in a recording: its number and stamp.

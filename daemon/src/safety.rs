@@ -9,11 +9,12 @@
 #![deny(clippy::disallowed_methods, clippy::disallowed_types, clippy::disallowed_macros)]
 
 use ipc_types::messages::{
-    ActuatorFeedback, CommandMode, Message, MocapPose, PlantMode, RejectReason, StopReason, TorqueCommand,
-    quality,
+    ActuatorFeedback, BodiesFrame, CommandMode, Message, MocapPose, PlantMode, RejectReason, StopReason,
+    TorqueCommand, quality,
 };
 
-use crate::events::{Counters, Telemetry};
+use crate::bodies::BodyIntake;
+use crate::events::{BodyTally, Counters, Telemetry};
 use crate::validation::{Limits, PoseValidator, ms_to_ns};
 use controller::transform::{WheelSpeeds, body_velocity};
 use controller::{ActiveRegion, Controller, ControllerKind, Measurement};
@@ -77,6 +78,8 @@ pub struct SafetyLoop {
     /// The newest accepted pose not yet controlled on, and when it was received.
     fresh: Option<(MocapPose, u64)>,
     feedback: Option<ActuatorFeedback>,
+    /// The other tracked bodies: their discs for the `safe` filter.
+    bodies: BodyIntake,
     valid_run: u32,
     consecutive_rejections: u32,
     /// A STOP must go out now (a fault was detected outside a control step).
@@ -105,6 +108,7 @@ impl SafetyLoop {
             deadline_ns: 0,
             fresh: None,
             feedback: None,
+            bodies: BodyIntake::new(scenario),
             valid_run: 0,
             consecutive_rejections: 0,
             stop_now: true,
@@ -125,6 +129,20 @@ impl SafetyLoop {
 
     pub fn counters(&self) -> &Counters {
         &self.counters
+    }
+
+    pub fn body_tally(&self) -> BodyTally {
+        self.bodies.tally()
+    }
+
+    /// The scenario declares other bodies: their frames are to be taken.
+    pub fn takes_bodies(&self) -> bool {
+        self.bodies.declared()
+    }
+
+    /// A bodies frame, taken at `received_ns`.
+    pub fn bodies(&mut self, f: &BodiesFrame, received_ns: u64, sink: &mut impl FnMut(Telemetry)) {
+        self.bodies.frame(f, received_ns, sink);
     }
 
     /// Wheel feedback, taken at `now_ns`: checked like a pose, and kept only if it passes (a
@@ -218,6 +236,11 @@ impl SafetyLoop {
             // STOP, and not counted towards the next stream's run of valid poses.
             return Some(self.stop_command(self.reason, Some((&pose, received))));
         }
+        if !self.bodies.all_seen() {
+            // Where an unseen body is, nothing can say: the robot stays stopped.
+            self.enter_stop(StopReason::WaitingForBodies, received, sink);
+            return Some(self.stop_command(self.reason, Some((&pose, received))));
+        }
         self.valid_run = self.valid_run.saturating_add(1);
         if self.mode == CommandMode::Stop {
             if self.valid_run < self.p.resume_after_valid_poses {
@@ -231,6 +254,10 @@ impl SafetyLoop {
 
         let (v, omega) =
             body_velocity(&self.robot, WheelSpeeds { left: fb.wheel_speed_l, right: fb.wheel_speed_r });
+        if self.bodies.declared() {
+            // The discs as they may have grown by the pose's capture (`docs/bodies.md`).
+            self.bodies.hand_over(pose.capture_time_ns, &mut self.controller);
+        }
         let out = self.controller.step(&Measurement { x: pose.x, y: pose.y, theta: pose.yaw, v, omega });
         if !out.torques.is_finite() {
             self.enter_stop(StopReason::InvalidOutput, received, sink);
@@ -248,6 +275,9 @@ impl SafetyLoop {
         }
         if out.diag.backup_infeasible {
             self.counters.backup_infeasible += 1;
+        }
+        if out.diag.body_appeared_close {
+            self.bodies.appeared_close();
         }
         let mode = if out.diag.region == ActiveRegion::Hold { CommandMode::Hold } else { CommandMode::Track };
         self.transition(mode, StopReason::None, received, sink);
@@ -403,7 +433,10 @@ impl SafetyLoop {
             self.counters.stop_events += 1;
         }
         let replaces = self.mode != CommandMode::Stop
-            || matches!(self.reason, StopReason::Recovering | StopReason::WaitingForPoses)
+            || matches!(
+                self.reason,
+                StopReason::Recovering | StopReason::WaitingForPoses | StopReason::WaitingForBodies
+            )
             || matches!(reason, StopReason::SourceEnded | StopReason::Shutdown | StopReason::StreamUntrusted);
         if replaces {
             self.transition(CommandMode::Stop, reason, at_ns, sink);

@@ -135,9 +135,11 @@ impl RunFiles {
                 Some(j) => crate::journal::write(j, &input),
                 None => Ok(()),
             },
-            Telemetry::FeedbackRejected { .. } | Telemetry::Transition { .. } | Telemetry::Snapshot(_) => {
-                Ok(())
-            }
+            Telemetry::FeedbackRejected { .. }
+            | Telemetry::Transition { .. }
+            | Telemetry::BodiesRefused { .. }
+            | Telemetry::BodyBreach { .. }
+            | Telemetry::Snapshot(_) => Ok(()),
         }
     }
 
@@ -199,6 +201,20 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
             Telemetry::FeedbackRejected { seq, why, at_ns } => {
                 tracing::warn!(seq, why, at_ns, "wheel feedback rejected");
             }
+            Telemetry::BodiesRefused { frame, body_id: None, why, at_ns } => {
+                tracing::warn!(frame, why, at_ns, "bodies frame refused");
+            }
+            Telemetry::BodiesRefused { frame, body_id: Some(body_id), why, at_ns } => {
+                tracing::warn!(frame, body_id, why, at_ns, "body measurement refused");
+            }
+            Telemetry::BodyBreach { body_id, excess_m, at_ns } => {
+                tracing::warn!(
+                    body_id,
+                    excess_m,
+                    at_ns,
+                    "a body moved faster than its class allows: braking"
+                );
+            }
             Telemetry::Transition { from, to, reason, at_ns } => {
                 tracing::info!(
                     from = mode_name(from as u8),
@@ -220,11 +236,12 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
                 if let Some(f) = files.as_mut() {
                     f.flush()?;
                 }
-                let unpaired = s.poses_from_unpaired + s.feedback_from_unpaired;
+                let unpaired = s.poses_from_unpaired + s.feedback_from_unpaired + s.bodies_from_unpaired;
                 if unpaired > unpaired_logged {
                     tracing::warn!(
                         poses = s.poses_from_unpaired,
                         feedback = s.feedback_from_unpaired,
+                        bodies = s.bodies_from_unpaired,
                         "samples from a publisher that is not this run's bridge or plant refused"
                     );
                     unpaired_logged = unpaired;
@@ -286,6 +303,12 @@ pub fn status_message(s: &Snapshot, seq: u64, compute_ns: &mut Vec<u64>, time_ns
         compute_p50_ns: pct(0.5),
         compute_p99_ns: pct(0.99),
         compute_max_ns: compute_ns.last().copied().unwrap_or(0),
+        bodies_accepted: s.bodies.bodies_accepted,
+        bodies_refused: s.bodies.bodies_refused,
+        body_breaches: s.bodies.body_breaches,
+        bodies_lost: s.bodies.bodies_lost,
+        bodies_left: s.bodies.bodies_left,
+        bodies_appeared_close: s.bodies.bodies_appeared_close,
         ..Default::default()
     };
     compute_ns.clear();

@@ -97,16 +97,52 @@ pub struct MocapPose {
 }
 message!(MocapPose, version 1, topic "robot/mocap/pose", buffer 8, history 0);
 
-/// A frame of another tracked rigid body (an obstacle, a person): mocap-bridge -> whoever
-/// watches (not the controller yet). Its own topic, so the daemon's pose stream holds the robot
-/// only; the frame's `body_id` says which body.
+/// Bodies one frame can carry: the scenario's `MAX_BODIES` (the daemon asserts they agree).
+pub const BODIES_PER_FRAME: usize = 16;
+
+/// One body's measurement in a [`BodiesFrame`].
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
 #[repr(C)]
-#[type_name("robot::TrackedBodyPose.v1")]
-pub struct TrackedBodyPose {
-    pub pose: MocapPose,
+#[type_name("robot::BodySample.v1")]
+pub struct BodySample {
+    /// The id the scenario gives the body (`[[mocap.vrpn.others]]`'s `body_id`; a simulated
+    /// body's, `Scenario::declared_bodies`).
+    pub body_id: u32,
+    /// [`quality`] bits: without `VALID`, the body was reported but not tracked (no position).
+    pub quality: u32,
+    /// When the cameras captured it.
+    pub capture_time_ns: u64,
+    pub x: f64,
+    pub y: f64,
 }
-message!(TrackedBodyPose, version 1, topic "robot/mocap/bodies", buffer 16, history 0);
+
+/// The other tracked bodies (people, robots, objects) of one motion-capture frame: mocap-bridge
+/// -> daemon. Every body the frame saw travels in one message, so that a short hiccup of the
+/// transport loses the frame whole, never some of its bodies; a body not in `bodies[..count]`
+/// has no news in this frame. Its own topic, so the daemon's pose stream holds the robot only.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
+#[repr(C)]
+#[type_name("robot::BodiesFrame.v1")]
+pub struct BodiesFrame {
+    pub layout_version: u32,
+    /// Entries of `bodies` in use.
+    pub count: u32,
+    /// The stream of the robot's poses these frames belong to.
+    pub stream_id: u64,
+    /// +1 per bodies frame of the stream.
+    pub frame: u64,
+    /// When the bridge published it.
+    pub publish_time_ns: u64,
+    pub bodies: [BodySample; BODIES_PER_FRAME],
+}
+message!(BodiesFrame, version 1, topic "robot/mocap/bodies", buffer 8, history 0);
+
+impl BodiesFrame {
+    /// The entries in use (none if `count` is out of range: the receiver refuses such a frame).
+    pub fn samples(&self) -> &[BodySample] {
+        self.bodies.get(..self.count as usize).unwrap_or(&[])
+    }
+}
 
 wire_enum! {
     /// What the daemon asks of the motors.
@@ -147,6 +183,9 @@ wire_enum! {
         /// The pose stream reset its numbering without a new stream id: stopped until the
         /// source restarts with a new one (an operator must look).
         StreamUntrusted = 11 => "stream-untrusted",
+        /// A declared body (`[bodies]`, `[[mocap.vrpn.others]]`) has not been seen yet: the
+        /// filter cannot know where it is.
+        WaitingForBodies = 12 => "waiting-for-bodies",
     }
 }
 
@@ -295,7 +334,7 @@ wire_enum! {
 /// The daemon's health, published at a low rate.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize, JsonSchema)]
 #[repr(C)]
-#[type_name("robot::DaemonStatus.v2")]
+#[type_name("robot::DaemonStatus.v3")]
 pub struct DaemonStatus {
     pub layout_version: u32,
     /// Current [`CommandMode`].
@@ -322,5 +361,17 @@ pub struct DaemonStatus {
     pub compute_p50_ns: u64,
     pub compute_p99_ns: u64,
     pub compute_max_ns: u64,
+    /// Body measurements taken, and refused (not finite, from the future, not newer, an
+    /// unknown body, or a whole frame of a wrong layout or count).
+    pub bodies_accepted: u64,
+    pub bodies_refused: u64,
+    /// Measurements outside the disc the body's declared speed allows.
+    pub body_breaches: u64,
+    /// Bodies gone unseen past their class's `lost_after_ms` in the volume, and at its edge
+    /// moving out (left).
+    pub bodies_lost: u64,
+    pub bodies_left: u64,
+    /// Bodies first seen (or seen again) in the way of the robot's brake: it braked.
+    pub bodies_appeared_close: u64,
 }
-message!(DaemonStatus, version 2, topic "robot/daemon/status", buffer 4, history 1);
+message!(DaemonStatus, version 3, topic "robot/daemon/status", buffer 4, history 1);

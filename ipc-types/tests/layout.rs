@@ -26,8 +26,16 @@ fn mocap_pose_layout() {
 }
 
 #[test]
-fn tracked_body_pose_layout() {
-    assert_layout!(TrackedBodyPose, size 80, version 1, { pose @ 0 });
+fn bodies_frame_layout() {
+    assert_layout!(BodiesFrame, size 544, version 1, {
+        layout_version @ 0, count @ 4, stream_id @ 8, frame @ 16, publish_time_ns @ 24, bodies @ 32,
+    });
+    assert_eq!(std::mem::size_of::<BodySample>(), 32);
+    assert_eq!(std::mem::offset_of!(BodySample, body_id), 0);
+    assert_eq!(std::mem::offset_of!(BodySample, quality), 4);
+    assert_eq!(std::mem::offset_of!(BodySample, capture_time_ns), 8);
+    assert_eq!(std::mem::offset_of!(BodySample, x), 16);
+    assert_eq!(std::mem::offset_of!(BodySample, y), 24);
 }
 
 #[test]
@@ -60,11 +68,13 @@ fn plant_state_layout() {
 
 #[test]
 fn daemon_status_layout() {
-    assert_layout!(DaemonStatus, size 192, version 2, {
+    assert_layout!(DaemonStatus, size 240, version 3, {
         layout_version @ 0, mode @ 4, stop_reason @ 5, _pad @ 6, seq @ 8, time_ns @ 16,
         poses_accepted @ 24, poses_rejected @ 32, rejected_by_reason @ 40, deadline_misses @ 128,
         overruns @ 136, stop_events @ 144, commands_published @ 152, telemetry_dropped @ 160,
-        compute_p50_ns @ 168, compute_p99_ns @ 176, compute_max_ns @ 184,
+        compute_p50_ns @ 168, compute_p99_ns @ 176, compute_max_ns @ 184, bodies_accepted @ 192,
+        bodies_refused @ 200, body_breaches @ 208, bodies_lost @ 216, bodies_left @ 224,
+        bodies_appeared_close @ 232,
     });
 }
 

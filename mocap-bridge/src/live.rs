@@ -10,13 +10,13 @@
 //! is dropped (UDP may reorder). The pose goes through the frame conventions ([`crate::frame`]);
 //! one that gives no pose, or the same pose bit for bit too many times in a row (a server that
 //! repeats the last pose of a body it lost), is published as not tracked. Other configured
-//! bodies go to their own topic.
+//! bodies go to their own topic, every one a read reported in one frame ([`BodiesFrame`]).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use ipc_types::clock::{monotonic_ns, realtime_ns};
-use ipc_types::messages::{Message, MocapPose, TrackedBodyPose, quality};
+use ipc_types::messages::{BodiesFrame, BodySample, Message, MocapPose, quality};
 use ipc_types::services::Sender;
 use scenario::MocapFrame;
 use serde::Serialize;
@@ -60,8 +60,10 @@ pub struct VrpnSummary {
     /// Robot reports published as not tracked because they repeated the last pose exactly.
     pub frames_frozen: u64,
     pub velocity_reports: u64,
-    /// Reports of the other configured bodies published on their topic.
+    /// Reports of the other configured bodies published on their topic, and the frames that
+    /// carried them (one per read that reported any).
     pub bodies_published: u64,
+    pub bodies_frames_published: u64,
     /// Reports of a configured tracker with another sensor number.
     pub other_sensor: u64,
     pub connections: u64,
@@ -107,7 +109,9 @@ pub struct Live<'a> {
     others_frame: MocapFrame,
     outlet: Outlet,
     poses: Sender<MocapPose>,
-    bodies: Sender<TrackedBodyPose>,
+    bodies: Sender<BodiesFrame>,
+    /// The other bodies of the read being handled.
+    pending: BodiesFrame,
     /// Tracker names as the connection is opened with them, and each (name, sensor)'s role.
     names: Vec<String>,
     roles: Vec<(usize, i32, Role)>,
@@ -132,7 +136,7 @@ impl<'a> Live<'a> {
         config: &'a scenario::Mocap,
         outlet: Outlet,
         poses: Sender<MocapPose>,
-        bodies: Sender<TrackedBodyPose>,
+        bodies: Sender<BodiesFrame>,
     ) -> Self {
         let v = &config.vrpn;
         let mut names: Vec<String> = Vec::new();
@@ -153,6 +157,7 @@ impl<'a> Live<'a> {
             outlet,
             poses,
             bodies,
+            pending: BodiesFrame { layout_version: BodiesFrame::LAYOUT_VERSION, ..Default::default() },
             names,
             tracks: vec![Track::default(); roles.len()],
             roles,
@@ -236,6 +241,7 @@ impl<'a> Live<'a> {
         // A new stream: frames count afresh, and a restarted server's stamps are not checked
         // against the old ones (the clock map carries over).
         self.tracks.fill(Track::default());
+        self.pending.frame = 0;
         let delivered_before = self.outlet.published;
         let mut last_robot_ns = monotonic_ns();
         let ended = loop {
@@ -298,6 +304,17 @@ impl<'a> Live<'a> {
                 self.failed = Some(err);
             }
         }
+        if self.pending.count > 0 {
+            let f = &mut self.pending;
+            f.stream_id = self.outlet.stream_id();
+            f.frame += 1;
+            f.publish_time_ns = monotonic_ns();
+            if let Err(err) = self.bodies.send(f) {
+                self.failed.get_or_insert(err.into());
+            }
+            self.summary.bodies_frames_published += 1;
+            f.count = 0;
+        }
     }
 
     fn publish(&mut self, i: usize, stamp: u64, received: u64, report: PosQuat) -> anyhow::Result<()> {
@@ -353,24 +370,18 @@ impl<'a> Live<'a> {
                 self.robot_published = true;
             }
             Role::Other(o) => {
-                let msg = TrackedBodyPose {
-                    pose: MocapPose {
-                        layout_version: MocapPose::LAYOUT_VERSION,
-                        body_id: self.config.vrpn.others[o].body_id,
-                        stream_id: self.outlet.stream_id(),
-                        frame,
-                        capture_time_ns: capture,
-                        publish_time_ns: monotonic_ns(),
-                        x: pose.x,
-                        y: pose.y,
-                        z: pose.z,
-                        yaw: pose.yaw,
-                        quality: q,
-                        _reserved: 0,
-                    },
+                // At most one report per body and read, and at most `BODIES_PER_FRAME` bodies
+                // (the scenario's limit): the frame has room.
+                let f = &mut self.pending;
+                f.bodies[f.count as usize] = BodySample {
+                    body_id: self.config.vrpn.others[o].body_id,
+                    quality: q,
+                    capture_time_ns: capture,
+                    x: pose.x,
+                    y: pose.y,
                 };
+                f.count += 1;
                 self.summary.bodies_published += 1;
-                self.bodies.send(&msg)?;
             }
         }
         Ok(())

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use ipc_types::messages::{MocapPose, TrackedBodyPose, quality};
+use ipc_types::messages::{BodiesFrame, MocapPose, quality};
 use ipc_types::nodes::MOCAP_BRIDGE as BRIDGE;
 use ipc_types::services::Ipc;
 use mocap_bridge::live::{Live, VrpnSummary};
@@ -64,7 +64,7 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     // deep buffer: a machine pause of this thread loses nothing, so every count below is exact.
     let ipc = Ipc::in_namespace("test", &namespace).unwrap();
     let poses = ipc.recording_receiver_from::<MocapPose>(BRIDGE).unwrap();
-    let bodies = ipc.recording_receiver_from::<TrackedBodyPose>(BRIDGE).unwrap();
+    let bodies = ipc.recording_receiver_from::<BodiesFrame>(BRIDGE).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicUsize::new(0));
     // The script, in sends made while a client is connected: garbage at 100, a disconnect at
@@ -93,16 +93,21 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
         })
     };
     let bridge = spawn_bridge(&config, &namespace, &stop);
-    let (mut got, mut others) = (Vec::new(), 0);
+    let (mut got, mut others, mut frames) = (Vec::new(), 0, 0);
     let until = Instant::now() + Duration::from_secs(30);
     while sent.load(Ordering::Relaxed) < 600 && Instant::now() < until {
         while let Some(p) = poses.receive().unwrap() {
             got.push(p);
         }
-        while let Some(b) = bodies.receive().unwrap() {
-            assert_eq!((b.pose.body_id, b.pose.y, b.pose.quality), (7, 2.0, quality::VALID));
-            assert!((b.pose.x + 1.0).abs() < 1e-5, "{b:?}");
-            others += 1;
+        while let Some(f) = bodies.receive().unwrap() {
+            // One body per read: one sample per frame, the frames numbered within the stream.
+            assert_eq!(f.count, 1, "{f:?}");
+            let b = f.bodies[0];
+            assert_eq!((b.body_id, b.y, b.quality), (7, 2.0, quality::VALID));
+            assert!((b.x + 1.0).abs() < 1e-5, "{b:?}");
+            assert!(b.capture_time_ns <= f.publish_time_ns && f.frame >= 1, "{f:?}");
+            others += u64::from(f.count);
+            frames += 1;
         }
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -115,6 +120,10 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     let summary = bridge.join().unwrap();
     while let Some(p) = poses.receive().unwrap() {
         got.push(p);
+    }
+    while let Some(f) = bodies.receive().unwrap() {
+        frames += 1;
+        others += u64::from(f.count);
     }
 
     // Four connections: the first, after the garbage, after the disconnect, after the silence
@@ -160,6 +169,7 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     // All published, and the end frame.
     assert_eq!(got.len() as u64, summary.frames_published + 1, "{summary:?}");
     assert!(others >= 500, "{others} obstacle poses");
+    assert_eq!((summary.bodies_published, summary.bodies_frames_published), (others, frames), "{summary:?}");
     assert_eq!((summary.client.malformed, summary.frames_untracked), (0, 0), "{summary:?}");
     // Nothing of the namespace may stay in /dev/shm: the test's own node goes first.
     drop((poses, bodies, ipc));

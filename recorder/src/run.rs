@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use foxglove::{McapCompression, McapWriteOptions, McapWriter, WebSocketServer};
 use ipc_types::clock::{monotonic_ns, realtime_ns, sleep_until_ns};
 use ipc_types::messages::{
-    ActuatorFeedback, DaemonStatus, MocapPose, PlantState, TorqueCommand, TrackedBodyPose,
+    ActuatorFeedback, BodiesFrame, DaemonStatus, MocapPose, PlantState, TorqueCommand,
 };
 use ipc_types::nodes;
 use ipc_types::services::Ipc;
@@ -46,7 +46,7 @@ pub struct RecorderSummary {
 
 struct Taps {
     pose: Tap<MocapPose>,
-    bodies: Tap<TrackedBodyPose>,
+    bodies: Tap<BodiesFrame>,
     command: Tap<TorqueCommand>,
     feedback: Tap<ActuatorFeedback>,
     truth: Tap<PlantState>,
@@ -82,7 +82,7 @@ impl Taps {
     fn counts(&self) -> BTreeMap<String, TapCounts> {
         BTreeMap::from([
             (topic::<MocapPose>(), self.pose.counts.clone()),
-            (topic::<TrackedBodyPose>(), self.bodies.counts.clone()),
+            (topic::<BodiesFrame>(), self.bodies.counts.clone()),
             (topic::<TorqueCommand>(), self.command.counts.clone()),
             (topic::<ActuatorFeedback>(), self.feedback.counts.clone()),
             (topic::<PlantState>(), self.truth.counts.clone()),

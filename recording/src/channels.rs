@@ -2,7 +2,7 @@
 //! PlotJuggler), JSON messages, and the message type's JSON Schema as the channel's schema.
 
 use ipc_types::messages::{
-    ActuatorFeedback, DaemonStatus, Message, MocapPose, PlantState, TorqueCommand, TrackedBodyPose,
+    ActuatorFeedback, BodiesFrame, DaemonStatus, Message, MocapPose, PlantState, TorqueCommand,
 };
 use schemars::JsonSchema;
 use serde::Serialize;
@@ -51,9 +51,9 @@ impl Recorded for MocapPose {
     }
 }
 
-impl Recorded for TrackedBodyPose {
+impl Recorded for BodiesFrame {
     fn stamp_ns(&self) -> u64 {
-        self.pose.publish_time_ns
+        self.publish_time_ns
     }
     fn seq(&self) -> Option<u64> {
         None

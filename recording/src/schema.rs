@@ -34,7 +34,7 @@ fn allow_null_numbers(value: &mut Value) {
 
 #[cfg(test)]
 mod tests {
-    use ipc_types::messages::{DaemonStatus, TorqueCommand, TrackedBodyPose};
+    use ipc_types::messages::{BodiesFrame, DaemonStatus, TorqueCommand};
 
     use super::*;
 
@@ -56,7 +56,7 @@ mod tests {
 
     #[test]
     fn nested_types_are_inlined() {
-        let text = String::from_utf8(json_schema::<TrackedBodyPose>()).unwrap();
+        let text = String::from_utf8(json_schema::<BodiesFrame>()).unwrap();
         assert!(!text.contains("$ref"), "{text}");
         let s = schema_of::<DaemonStatus>();
         let reasons = &s["properties"]["rejected_by_reason"];

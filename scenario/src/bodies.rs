@@ -215,6 +215,13 @@ pub struct SimulatedBody {
     pub motion: Motion,
 }
 
+/// A body the motion capture reports: its id on the wire and its class.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DeclaredBody {
+    pub body_id: u32,
+    pub class: BodyClass,
+}
+
 /// `[bodies]`: the classes' limits, the capture volume and the simulated bodies.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -141,6 +141,26 @@ impl Scenario {
             / self.robot.wheel_radius_m
     }
 
+    /// The bodies the motion capture reports besides the robot, in the order the daemon's
+    /// tracker keeps them: `[[mocap.vrpn.others]]` for VRPN, `[[bodies.simulated]]` for the
+    /// simulated source (the ids after the robot's, in order), none for a replay.
+    pub fn declared_bodies(&self) -> Vec<DeclaredBody> {
+        match self.mocap.source {
+            MocapSource::Vrpn => self
+                .mocap
+                .vrpn
+                .others
+                .iter()
+                .map(|o| DeclaredBody { body_id: o.body_id, class: o.class })
+                .collect(),
+            MocapSource::Sim => (self.mocap.body_id.wrapping_add(1)..)
+                .zip(&self.bodies.simulated)
+                .map(|(body_id, b)| DeclaredBody { body_id, class: b.class })
+                .collect(),
+            MocapSource::Replay => Vec::new(),
+        }
+    }
+
     /// Relations between sections: each error names the key to change.
     fn cross_check(&self) -> Result<(), (String, String)> {
         let fail = |key: &str, reason: String| Err((key.to_string(), reason));

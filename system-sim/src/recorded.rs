@@ -8,8 +8,10 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use daemon::events::{Input, Telemetry};
 use daemon::journal;
-use daemon::runtime::{feedback_id, pose_id};
-use ipc_types::messages::{ActuatorFeedback, MocapPose, PlantState, RejectReason, TorqueCommand};
+use daemon::runtime::{bodies_id, feedback_id, pose_id};
+use ipc_types::messages::{
+    ActuatorFeedback, BodiesFrame, MocapPose, PlantState, RejectReason, TorqueCommand,
+};
 use recording::read::Recording;
 
 use crate::trace::Trace;
@@ -22,13 +24,20 @@ pub struct Messages {
     pub commands: Vec<TorqueCommand>,
     pub feedback: Vec<ActuatorFeedback>,
     pub truth: Vec<PlantState>,
+    pub bodies: Vec<BodiesFrame>,
 }
 
 impl Messages {
     /// Every message the recording in `run_dir` holds.
     pub fn of_recording(run_dir: &Path) -> Result<Self> {
         let rec = Recording::open(&run_dir.join(recording::channels::FILE))?;
-        Ok(Self { poses: all(&rec)?, commands: all(&rec)?, feedback: all(&rec)?, truth: all(&rec)? })
+        Ok(Self {
+            poses: all(&rec)?,
+            commands: all(&rec)?,
+            feedback: all(&rec)?,
+            truth: all(&rec)?,
+            bodies: all(&rec)?,
+        })
     }
 }
 
@@ -40,7 +49,7 @@ fn all<T: recording::channels::Recorded + serde::de::DeserializeOwned>(rec: &Rec
 /// The trace of a real run: its messages, the wheel feedback the daemon took (its journal) and
 /// the poses it refused (`rejections.csv`), from the run directory of each of its lives.
 pub fn trace(messages: Messages, daemon_dirs: &[&Path]) -> Result<Trace> {
-    let Messages { poses, mut commands, feedback, truth } = messages;
+    let Messages { poses, mut commands, feedback, truth, .. } = messages;
     commands.sort_by_key(|c| c.publish_time_ns);
     let mut trace = Trace {
         poses,
@@ -96,6 +105,8 @@ pub fn replay(
     let poses: BTreeMap<_, MocapPose> = messages.poses.iter().map(|p| (pose_id(p), *p)).collect();
     let feedback: BTreeMap<_, ActuatorFeedback> =
         messages.feedback.iter().map(|f| (feedback_id(f), *f)).collect();
+    let bodies = messages.bodies.iter().map(|f| (bodies_id(f), *f)).collect();
     let inputs = journal::read(&run_dir.join(journal::FILE))?;
-    journal::replay(scenario, scenario.daemon.controller, &inputs, &journal::Recorded { poses, feedback })
+    let recorded = journal::Recorded { poses, feedback, bodies };
+    journal::replay(scenario, scenario.daemon.controller, &inputs, &recorded)
 }

@@ -21,7 +21,7 @@ from mcap_protobuf.decoder import DecoderFactory
 # The stamp each of the system's messages is logged under (its own time, CLOCK_MONOTONIC ns).
 STAMPS = {
     "/robot/mocap/pose": ("publish_time_ns",),
-    "/robot/mocap/bodies": ("pose", "publish_time_ns"),
+    "/robot/mocap/bodies": ("publish_time_ns",),
     "/robot/daemon/command": ("publish_time_ns",),
     "/robot/daemon/status": ("time_ns",),
     "/robot/plant/feedback": ("time_ns",),

@@ -371,6 +371,7 @@ impl Recording {
             commands: all(&self.commands),
             feedback: all(&self.feedback),
             truth: all(&self.truth),
+            bodies: Vec::new(),
         }
     }
 

@@ -31,6 +31,18 @@ pub enum Refusal {
     UnknownBody,
 }
 
+impl Refusal {
+    /// For logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Refusal::NotFinite => "not finite",
+            Refusal::FromTheFuture => "from the future",
+            Refusal::NotNewer => "not newer than the last",
+            Refusal::UnknownBody => "not a declared body",
+        }
+    }
+}
+
 /// Counts for the status and `summary.json`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct BodyCounts {

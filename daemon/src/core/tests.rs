@@ -21,6 +21,7 @@ struct Script {
     now: u64,
     poses: VecDeque<MocapPose>,
     feedback: VecDeque<ActuatorFeedback>,
+    bodies: VecDeque<BodiesFrame>,
     published: Vec<TorqueCommand>,
     events: Vec<Telemetry>,
     /// Added to the clock after each control step: its compute time.
@@ -36,6 +37,9 @@ impl DaemonIo for Script {
     }
     fn next_feedback(&mut self) -> Option<(ActuatorFeedback, u64)> {
         self.feedback.pop_front().map(|f| (f, self.now))
+    }
+    fn next_bodies(&mut self) -> Option<(BodiesFrame, u64)> {
+        self.bodies.pop_front().map(|f| (f, self.now))
     }
     fn publish(&mut self, cmd: &TorqueCommand) {
         self.published.push(*cmd);
@@ -63,11 +67,11 @@ impl Rig {
     }
 
     fn with(s: scenario::Scenario) -> Self {
-        Self {
-            core: DaemonCore::new(&s, ControllerKind::ClfCbfQp),
-            io: Script { now: T0, ..Default::default() },
-            frame: 0,
-        }
+        Self::of(s, ControllerKind::ClfCbfQp)
+    }
+
+    fn of(s: scenario::Scenario, kind: ControllerKind) -> Self {
+        Self { core: DaemonCore::new(&s, kind), io: Script { now: T0, ..Default::default() }, frame: 0 }
     }
 
     fn safety(&self) -> &SafetyLoop {
@@ -402,3 +406,5 @@ fn a_pose_taken_with_its_streams_end_does_not_count_towards_the_next_stream() {
     p.stream_id = 2;
     assert!(r.wake_up(&[p]).iter().any(|c| c.mode == CommandMode::Track as u8));
 }
+
+mod bodies;

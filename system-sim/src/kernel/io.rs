@@ -6,7 +6,7 @@ use rand::rngs::StdRng;
 use actuator::core::{ActuatorEvent, ActuatorIo};
 use daemon::core::{DaemonIo, TransportCounts};
 use daemon::events::Telemetry;
-use ipc_types::messages::{ActuatorFeedback, Message, MocapPose, PlantState, TorqueCommand};
+use ipc_types::messages::{ActuatorFeedback, BodiesFrame, Message, MocapPose, PlantState, TorqueCommand};
 use mocap_bridge::core::BridgeIo;
 use plant_sim::core::{PlantEvent, PlantIo};
 
@@ -79,6 +79,11 @@ impl DaemonIo for DaemonSim<'_> {
         let f = self.feedback.take()?;
         self.trace.feedback_taken.push((self.now, f.time_ns));
         Some((f, self.now))
+    }
+    /// No simulated bridge measures bodies yet (`docs/bodies.md`, "not built"): a scenario that
+    /// declares some stops the robot here as it does in the real processes.
+    fn next_bodies(&mut self) -> Option<(BodiesFrame, u64)> {
+        None
     }
     fn publish(&mut self, cmd: &TorqueCommand) {
         self.commands.send(self.now, *cmd, self.rng);

@@ -1,0 +1,171 @@
+//! The other tracked bodies through the core: one test per way a bodies stream can fail, each
+//! reaction exact in the scripted shell's time.
+
+use super::*;
+use controller::ActiveRegion;
+use ipc_types::messages::{BodiesFrame, BodySample};
+use scenario::{BodyClass, Motion, SimulatedBody};
+
+/// The robot's rig with one declared person, in the `safe` mode (the filter that uses bodies).
+fn rig() -> Rig {
+    let mut s = scenario();
+    s.bodies.simulated.push(SimulatedBody {
+        class: BodyClass::Person,
+        motion: Motion::ConstantVelocity { start_m: [4.0, 4.0], velocity_mps: [0.0, 0.0] },
+    });
+    Rig::of(s, ControllerKind::Safe)
+}
+
+/// The person's id: the one after the robot's.
+fn person() -> u32 {
+    scenario().mocap.body_id + 1
+}
+
+/// A frame with one body of `id` at `p`, captured at `capture_ns`.
+fn frame(id: u32, p: [f64; 2], capture_ns: u64) -> BodiesFrame {
+    let mut f =
+        BodiesFrame { layout_version: BodiesFrame::LAYOUT_VERSION, count: 1, frame: 1, ..Default::default() };
+    f.bodies[0] =
+        BodySample { body_id: id, quality: quality::VALID, capture_time_ns: capture_ns, x: p[0], y: p[1] };
+    f
+}
+
+fn stop_reason(cmds: &[TorqueCommand]) -> Option<StopReason> {
+    cmds.last().and_then(|c| StopReason::from_u8(c.stop_reason))
+}
+
+fn refusals(r: &Rig) -> Vec<(Option<u32>, &'static str)> {
+    r.io.events
+        .iter()
+        .filter_map(|e| match e {
+            Telemetry::BodiesRefused { body_id, why, .. } => Some((*body_id, *why)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// A rig whose person was seen, far away, and which then resumed tracking.
+fn seen_and_tracking() -> Rig {
+    let mut r = rig();
+    r.io.bodies.push_back(frame(person(), [4.0, 4.0], r.io.now));
+    resumed(r)
+}
+
+#[test]
+fn the_robot_stays_stopped_until_every_declared_body_has_been_seen() {
+    let mut r = rig();
+    for _ in 0..40 {
+        assert_eq!(stop_reason(&r.tick(false)), Some(StopReason::WaitingForBodies));
+    }
+    assert!(r.io.published.iter().all(|c| c.mode == CommandMode::Stop as u8));
+    r.io.bodies.push_back(frame(person(), [4.0, 4.0], r.io.now));
+    // From the first pose after the body is seen, the usual run of valid poses.
+    let resume = scenario().daemon.resume_after_valid_poses;
+    for i in 1..resume {
+        assert!(!r.acting(), "acted {i} poses after the body was seen");
+    }
+    assert!(r.acting(), "no TRACK {resume} poses after the body was seen");
+    assert_eq!(r.safety().body_tally().bodies_accepted, 1);
+}
+
+#[test]
+fn a_frame_of_a_wrong_layout_or_count_is_refused_whole() {
+    let mut r = rig();
+    let good = frame(person(), [4.0, 4.0], r.io.now);
+    r.io.bodies.push_back(BodiesFrame { layout_version: 99, ..good });
+    r.io.bodies.push_back(BodiesFrame { count: 17, ..good });
+    assert_eq!(stop_reason(&r.tick(false)), Some(StopReason::WaitingForBodies));
+    assert_eq!(refusals(&r), [(None, "layout"), (None, "count")]);
+    let t = r.safety().body_tally();
+    assert_eq!((t.bodies_refused, t.bodies_accepted), (2, 0));
+}
+
+#[test]
+fn a_measurement_not_finite_from_the_future_not_newer_or_undeclared_is_refused() {
+    let mut r = rig();
+    let tolerance = (scenario().daemon.future_tolerance_ms * 1e6) as u64;
+    r.io.now += FRAME;
+    let now = r.io.now;
+    r.io.bodies.extend([
+        frame(person(), [f64::NAN, 4.0], now),
+        frame(person(), [4.0, 4.0], now + tolerance + 1),
+        frame(person() + 1, [4.0, 4.0], now),
+    ]);
+    r.fresh_feedback();
+    assert_eq!(
+        stop_reason(&r.pose_only(false)),
+        Some(StopReason::WaitingForBodies),
+        "a refused one was taken"
+    );
+    // The tolerance itself is allowed; after it, the same stamp again is not newer.
+    r.io.bodies
+        .extend([frame(person(), [4.0, 4.0], now + tolerance), frame(person(), [4.0, 4.0], now + tolerance)]);
+    r.tick(false);
+    let p = Some(person());
+    assert_eq!(
+        refusals(&r),
+        [
+            (p, "not finite"),
+            (p, "from the future"),
+            (Some(person() + 1), "not a declared body"),
+            (p, "not newer than the last")
+        ]
+    );
+    let t = r.safety().body_tally();
+    assert_eq!((t.bodies_refused, t.bodies_accepted), (4, 1));
+}
+
+#[test]
+fn a_body_faster_than_its_class_is_counted_and_the_robot_brakes() {
+    let mut r = seen_and_tracking();
+    // 1 m in one frame: far beyond 1.6 m/s plus twice the error bound.
+    r.io.now += FRAME;
+    r.io.bodies.push_back(frame(person(), [3.0, 4.0], r.io.now));
+    r.fresh_feedback();
+    let cmds = r.pose_only(false);
+    assert_eq!(r.safety().body_tally().body_breaches, 1);
+    assert!(r.io.events.iter().any(|e| matches!(e, Telemetry::BodyBreach { .. })));
+    let c = cmds.last().expect("a command");
+    assert_eq!((c.mode, c.region), (CommandMode::Track as u8, ActiveRegion::Backup.code()), "not the brake");
+}
+
+#[test]
+fn a_body_unseen_past_its_class_limit_is_lost_at_that_instant_and_never_dropped() {
+    let mut r = seen_and_tracking();
+    let seen = r.io.now;
+    r.io.bodies.push_back(frame(person(), [4.0, 4.0], seen));
+    r.tick(false);
+    let lost_after = (scenario().bodies.person.lost_after_ms * 1e6) as u64;
+    // Each pose is captured at the rig's clock: up to the limit itself the body is not lost.
+    while r.io.now + FRAME < seen + lost_after {
+        r.tick(false);
+        assert_eq!(r.safety().body_tally().bodies_lost, 0, "lost {} ns after it was seen", r.io.now - seen);
+    }
+    r.io.now = seen + lost_after - FRAME;
+    r.tick(false);
+    assert_eq!(r.safety().body_tally().bodies_lost, 0, "lost at the limit");
+    // A nanosecond past it, it is.
+    r.io.now = seen + lost_after + 1 - FRAME;
+    r.tick(false);
+    let t = r.safety().body_tally();
+    assert_eq!((t.bodies_lost, t.bodies_left), (1, 0), "not lost a nanosecond past the limit");
+    // Lost in the middle of the volume, it is not forgotten: counted once, and it stays.
+    for _ in 0..10 {
+        r.tick(false);
+    }
+    assert_eq!(r.safety().body_tally().bodies_lost, 1);
+}
+
+#[test]
+fn the_snapshot_carries_the_bodies_counts() {
+    let mut r = seen_and_tracking();
+    r.silence(1_000_000_000);
+    let last =
+        r.io.events
+            .iter()
+            .rev()
+            .find_map(|e| if let Telemetry::Snapshot(s) = e { Some(*s) } else { None })
+            .expect("a snapshot");
+    assert_eq!(last.bodies, r.safety().body_tally());
+    assert_eq!(last.bodies.bodies_accepted, 1);
+}
