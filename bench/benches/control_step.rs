@@ -8,15 +8,23 @@
 //! - `clarabel_qp`: Clarabel solving the same QP from scratch (setup and solve), as a general
 //!   solver would be used in the loop;
 //! - `safe_step`: the `safe` mode's whole step (route, nominal, filter with its held-interval
-//!   checks) on the states of its own 10 s run on the same scenario.
+//!   checks) on the states of its own 10 s run on the same scenario;
+//! - `safe_step_10_bodies`: the same with ten people around the path (`ten_people`), their
+//!   discs handed over before every step as the daemon does.
+//!
+//! After criterion's figures (means over whole runs), each `safe` variant is timed step by
+//! step, and its p50, p99 and max printed: the goal for the step with ten bodies is a p99 of
+//! 10 us (`docs/bodies.md`).
 //!
 //! Run: `cargo bench -p bench --bench control_step`.
 
 use std::hint::black_box;
+use std::time::Instant;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT};
 use controller::qp::{self, Row};
+use controller::safe::bodies::Reach;
 use controller::{ActiveRegion, Controller, ControllerKind, Measurement};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use scenario::Scenario;
@@ -69,6 +77,54 @@ fn clarabel_solve(clf: Row, cbf: Row, m: f64) -> [f64; 4] {
     [x[0], x[1], x[2], x[3]]
 }
 
+/// Ten people on a ring of 2.5 m around the middle of the path, each last seen 20 ms before the
+/// pose: none blocks the way, so every one is checked at every node of every candidate.
+fn ten_people(s: &Scenario) -> Vec<Reach> {
+    let person = &s.bodies.person;
+    let age_s = 0.02;
+    (0..10)
+        .map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / 10.0;
+            Reach {
+                centre: [-0.5 + 2.5 * a.cos(), 0.7 + 2.5 * a.sin()],
+                radius: person.radius_m + s.bodies.position_error_m + person.max_speed_mps * age_s,
+                speed: person.max_speed_mps,
+                extra_margin: person.margin_m - s.safe.margin_m,
+                new: false,
+            }
+        })
+        .collect()
+}
+
+/// One run over `states`, each step timed alone [ns], `bodies` handed over before each.
+fn step_times(s: &Scenario, states: &[Measurement], bodies: &[Reach], out: &mut Vec<u64>) {
+    let mut controller = Controller::new(ControllerKind::Safe, s);
+    for m in states {
+        let t = Instant::now();
+        if !bodies.is_empty() {
+            controller.set_bodies(bodies, false);
+        }
+        black_box(controller.step(black_box(m)));
+        out.push(t.elapsed().as_nanos() as u64);
+    }
+}
+
+fn print_percentiles(name: &str, s: &Scenario, states: &[Measurement], bodies: &[Reach]) {
+    let mut ns = Vec::with_capacity(states.len() * 200);
+    for _ in 0..200 {
+        step_times(s, states, bodies, &mut ns);
+    }
+    ns.sort_unstable();
+    let at = |p: f64| ns[((ns.len() - 1) as f64 * p).round() as usize] as f64 * 1e-3;
+    println!(
+        "{name}: {} steps timed one by one: p50 {:.2} us, p99 {:.2} us, max {:.1} us",
+        ns.len(),
+        at(0.5),
+        at(0.99),
+        at(1.0)
+    );
+}
+
 fn bench(c: &mut Criterion) {
     let rec = record();
     let m = rec.scenario.controller.m;
@@ -94,6 +150,17 @@ fn bench(c: &mut Criterion) {
         })
     });
 
+    let people = ten_people(&rec.scenario);
+    group.bench_function("safe_step_10_bodies", |b| {
+        b.iter(|| {
+            let mut controller = Controller::new(ControllerKind::Safe, &rec.scenario);
+            for s in &rec.safe_states {
+                controller.set_bodies(&people, false);
+                black_box(controller.step(black_box(s)));
+            }
+        })
+    });
+
     group.throughput(Throughput::Elements(rec.qps.len() as u64));
     group.bench_function("closed_form_qp", |b| {
         b.iter(|| {
@@ -111,6 +178,9 @@ fn bench(c: &mut Criterion) {
         })
     });
     group.finish();
+
+    print_percentiles("safe_step", &rec.scenario, &rec.safe_states, &[]);
+    print_percentiles("safe_step_10_bodies", &rec.scenario, &rec.safe_states, &people);
 }
 
 criterion_group!(benches, bench);

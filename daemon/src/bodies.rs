@@ -72,26 +72,55 @@ impl BodyIntake {
         };
         if let Some(why) = whole {
             self.frames_refused += 1;
-            sink(Telemetry::BodiesRefused { frame: f.frame, body_id: None, why, at_ns: received_ns });
+            sink(Telemetry::BodiesRefused {
+                frame: f.frame,
+                body_id: None,
+                why,
+                count: 1,
+                at_ns: received_ns,
+            });
             return;
         }
+        // At most one event of each kind per frame: the telemetry channel (which the journal
+        // shares) sees no more from a frame of 16 bodies than from one of one.
+        let (mut refused, mut breach): (Option<Telemetry>, Option<Telemetry>) = (None, None);
         for b in f.samples().iter().filter(|b| b.quality & quality::VALID != 0) {
             // An id the scenario does not declare is the tracker's to refuse (`UnknownBody`).
             let i = self.ids[..self.n].iter().position(|&id| id == b.body_id).unwrap_or(MAX_BODIES);
             let latest = received_ns + self.future_tolerance_ns;
             match self.tracker.observe(i, [b.x, b.y], b.capture_time_ns, latest) {
                 Seen::Accepted => {}
-                Seen::Breach { excess_m } => {
-                    sink(Telemetry::BodyBreach { body_id: b.body_id, excess_m, at_ns: received_ns })
-                }
-                Seen::Refused(r) => sink(Telemetry::BodiesRefused {
-                    frame: f.frame,
-                    body_id: Some(b.body_id),
-                    why: r.name(),
-                    at_ns: received_ns,
-                }),
+                Seen::Breach { excess_m } => match &mut breach {
+                    Some(Telemetry::BodyBreach { body_id, excess_m: worst, count, .. }) => {
+                        *count += 1;
+                        if excess_m > *worst {
+                            (*body_id, *worst) = (b.body_id, excess_m);
+                        }
+                    }
+                    _ => {
+                        breach = Some(Telemetry::BodyBreach {
+                            body_id: b.body_id,
+                            excess_m,
+                            count: 1,
+                            at_ns: received_ns,
+                        })
+                    }
+                },
+                Seen::Refused(r) => match &mut refused {
+                    Some(Telemetry::BodiesRefused { count, .. }) => *count += 1,
+                    _ => {
+                        refused = Some(Telemetry::BodiesRefused {
+                            frame: f.frame,
+                            body_id: Some(b.body_id),
+                            why: r.name(),
+                            count: 1,
+                            at_ns: received_ns,
+                        })
+                    }
+                },
             }
         }
+        refused.into_iter().chain(breach).for_each(sink);
     }
 
     /// The bodies' discs at `at_ns` (a pose's capture), for the controller's next step.

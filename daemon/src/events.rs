@@ -74,17 +74,21 @@ pub enum Telemetry {
         detected_ns: u64,
         periods: u64,
     },
-    /// A bodies frame refused whole (`body_id` none), or one body's measurement in it.
+    /// A bodies frame refused whole (`body_id` none), or `count` of its measurements, the
+    /// first of them `body_id`'s: one event per frame, however many bodies it carries.
     BodiesRefused {
         frame: u64,
         body_id: Option<u32>,
         why: &'static str,
+        count: u32,
         at_ns: u64,
     },
-    /// A body measured `excess_m` outside the disc its declared speed allows.
+    /// `count` bodies of a frame measured outside the disc their declared speed allows, the
+    /// farthest `excess_m` outside (`body_id`'s).
     BodyBreach {
         body_id: u32,
         excess_m: f64,
+        count: u32,
         at_ns: u64,
     },
     /// The loop's counters, sent at the status rate.

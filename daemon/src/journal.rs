@@ -1,5 +1,5 @@
 //! The journal of what the real process gave its core ([`Input`]), and its replay: the core fed
-//! the journal's clock readings with the poses and feedback a run recorded publishes the
+//! the journal's clock readings with the poses, feedback and bodies frames a run recorded publishes the
 //! commands that run published, bit for bit. That is what shows the simulation's daemon (the
 //! same core, fed by the kernel) to be the real one.
 //!

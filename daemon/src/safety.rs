@@ -237,9 +237,11 @@ impl SafetyLoop {
             return Some(self.stop_command(self.reason, Some((&pose, received))));
         }
         if !self.bodies.all_seen() {
-            // Where an unseen body is, nothing can say: the robot stays stopped.
-            self.enter_stop(StopReason::WaitingForBodies, received, sink);
-            return Some(self.stop_command(self.reason, Some((&pose, received))));
+            // Where an unseen body is, nothing can say: the robot stays stopped. The pose and
+            // the feedback are good here (as for `Recovering`), so the body is the reason now.
+            self.valid_run = 0;
+            self.transition(CommandMode::Stop, StopReason::WaitingForBodies, received, sink);
+            return Some(self.stop_command(StopReason::WaitingForBodies, Some((&pose, received))));
         }
         self.valid_run = self.valid_run.saturating_add(1);
         if self.mode == CommandMode::Stop {

@@ -201,18 +201,19 @@ fn run(rx: Receiver<Telemetry>, run_dir: Option<PathBuf>, status_period: Duratio
             Telemetry::FeedbackRejected { seq, why, at_ns } => {
                 tracing::warn!(seq, why, at_ns, "wheel feedback rejected");
             }
-            Telemetry::BodiesRefused { frame, body_id: None, why, at_ns } => {
+            Telemetry::BodiesRefused { frame, body_id: None, why, at_ns, .. } => {
                 tracing::warn!(frame, why, at_ns, "bodies frame refused");
             }
-            Telemetry::BodiesRefused { frame, body_id: Some(body_id), why, at_ns } => {
-                tracing::warn!(frame, body_id, why, at_ns, "body measurement refused");
+            Telemetry::BodiesRefused { frame, body_id: Some(first), why, count, at_ns } => {
+                tracing::warn!(frame, count, first, why, at_ns, "body measurements refused");
             }
-            Telemetry::BodyBreach { body_id, excess_m, at_ns } => {
+            Telemetry::BodyBreach { body_id, excess_m, count, at_ns } => {
                 tracing::warn!(
+                    count,
                     body_id,
                     excess_m,
                     at_ns,
-                    "a body moved faster than its class allows: braking"
+                    "bodies moved faster than their class allows: braking"
                 );
             }
             Telemetry::Transition { from, to, reason, at_ns } => {

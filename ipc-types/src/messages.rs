@@ -371,7 +371,7 @@ pub struct DaemonStatus {
     /// moving out (left).
     pub bodies_lost: u64,
     pub bodies_left: u64,
-    /// Bodies first seen (or seen again) in the way of the robot's brake: it braked.
+    /// Steps that braked for a body first seen (or seen again) in the way of the robot's brake.
     pub bodies_appeared_close: u64,
 }
 message!(DaemonStatus, version 3, topic "robot/daemon/status", buffer 4, history 1);

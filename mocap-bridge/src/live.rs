@@ -296,7 +296,12 @@ impl<'a> Live<'a> {
             }
             t.newest = Some((e.server_time_ns, e.received_ns, report));
         }
-        for i in 0..self.tracks.len() {
+        // The other bodies first, in one frame, then the robot: the daemon wakes on the robot's
+        // pose and finds this read's bodies already waiting.
+        for i in (1..self.tracks.len()).chain([0]) {
+            if i == 0 {
+                self.send_bodies();
+            }
             let Some((stamp, received, report)) = self.tracks[i].newest.take() else { continue };
             if self.failed.is_none()
                 && let Err(err) = self.publish(i, stamp, received, report)
@@ -304,17 +309,24 @@ impl<'a> Live<'a> {
                 self.failed = Some(err);
             }
         }
-        if self.pending.count > 0 {
-            let f = &mut self.pending;
-            f.stream_id = self.outlet.stream_id();
-            f.frame += 1;
-            f.publish_time_ns = monotonic_ns();
-            if let Err(err) = self.bodies.send(f) {
+    }
+
+    /// The frame of the other bodies this read reported, if it reported any.
+    fn send_bodies(&mut self) {
+        let f = &mut self.pending;
+        if f.count == 0 {
+            return;
+        }
+        f.stream_id = self.outlet.stream_id();
+        f.frame += 1;
+        f.publish_time_ns = monotonic_ns();
+        match self.bodies.send(f) {
+            Ok(_) => self.summary.bodies_frames_published += 1,
+            Err(err) => {
                 self.failed.get_or_insert(err.into());
             }
-            self.summary.bodies_frames_published += 1;
-            f.count = 0;
         }
+        f.count = 0;
     }
 
     fn publish(&mut self, i: usize, stamp: u64, received: u64, report: PosQuat) -> anyhow::Result<()> {

@@ -153,9 +153,9 @@ impl Scenario {
                 .iter()
                 .map(|o| DeclaredBody { body_id: o.body_id, class: o.class })
                 .collect(),
-            MocapSource::Sim => (self.mocap.body_id.wrapping_add(1)..)
+            MocapSource::Sim => (1..)
                 .zip(&self.bodies.simulated)
-                .map(|(body_id, b)| DeclaredBody { body_id, class: b.class })
+                .map(|(i, b)| DeclaredBody { body_id: self.mocap.body_id.wrapping_add(i), class: b.class })
                 .collect(),
             MocapSource::Replay => Vec::new(),
         }
@@ -187,6 +187,17 @@ impl Scenario {
             }
         }
         let d = &self.daemon;
+        if d.controller != ControllerKind::Safe && !self.declared_bodies().is_empty() {
+            // Only the `safe` filter keeps clear of bodies: another law would drive past them.
+            return fail(
+                "daemon.controller",
+                format!(
+                    "must be \"safe\" where the motion capture reports other bodies ({} declared), got \"{}\"",
+                    self.declared_bodies().len(),
+                    d.controller
+                ),
+            );
+        }
         // The daemon refuses poses that imply a faster robot than daemon.max_speed_mps.
         if self.safe.max_speed_mps >= d.max_speed_mps {
             return fail(

@@ -307,6 +307,18 @@ fn a_simulated_body_loads_with_its_class() {
 }
 
 #[test]
+fn bodies_need_the_safe_controller() {
+    let text = format!("{GOOD}{PERSON}").replace("controller = \"safe\"", "controller = \"clf-cbf-qp\"");
+    assert_refused(
+        &text,
+        "daemon.controller",
+        "must be \"safe\" where the motion capture reports other bodies",
+    );
+    // Without bodies, the paper's laws run as before.
+    parse(&GOOD.replace("controller = \"safe\"", "controller = \"clf-cbf-qp\"")).unwrap();
+}
+
+#[test]
 fn a_body_faster_than_its_class_is_refused() {
     let text = format!("{GOOD}{PERSON}").replace("speed_mps = 1.2", "speed_mps = 2.0");
     assert_refused(&text, "bodies.simulated[0].speed_mps", "faster than its class");

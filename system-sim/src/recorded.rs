@@ -30,13 +30,20 @@ pub struct Messages {
 impl Messages {
     /// Every message the recording in `run_dir` holds.
     pub fn of_recording(run_dir: &Path) -> Result<Self> {
+        use recording::channels::{schema_name, topic};
         let rec = Recording::open(&run_dir.join(recording::channels::FILE))?;
+        // A recording made before `BodiesFrame` holds its bodies in another layout: they are
+        // left out (a journal that took bodies then cannot be replayed, and says so).
+        let bodies_now = rec
+            .channels
+            .get(&topic::<BodiesFrame>())
+            .is_none_or(|c| c.schema_name == schema_name::<BodiesFrame>());
         Ok(Self {
             poses: all(&rec)?,
             commands: all(&rec)?,
             feedback: all(&rec)?,
             truth: all(&rec)?,
-            bodies: all(&rec)?,
+            bodies: if bodies_now { all(&rec)? } else { Vec::new() },
         })
     }
 }

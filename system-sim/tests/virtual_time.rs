@@ -191,6 +191,7 @@ fn the_schedules_that_found_bugs_break_no_invariant() {
 /// The core modules: the processes' logic the simulation runs (and the controller they call).
 const CORES: &[&str] = &[
     "daemon/src/core.rs",
+    "daemon/src/bodies.rs",
     "daemon/src/safety.rs",
     "daemon/src/validation.rs",
     "daemon/src/events.rs",

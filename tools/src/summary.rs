@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use ipc_types::messages::RejectReason;
+use ipc_types::messages::{RejectReason, StopReason};
 use serde_json::{Value, json};
 
 fn read(run_dir: &Path, name: &str) -> Value {
@@ -175,7 +175,12 @@ pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<
     } else {
         println!("  real-time profile: NOT fully applied: {}", refused.join("; "));
     }
-    if summary["daemon_final_stop_reason"] == "stream-untrusted" {
+    if summary["daemon_final_stop_reason"] == StopReason::WaitingForBodies.name() {
+        println!(
+            "  WARNING: a declared body (docs/bodies.md) was never seen: the robot stood stopped waiting for it"
+        );
+    }
+    if summary["daemon_final_stop_reason"] == StopReason::StreamUntrusted.name() {
         println!(
             "  WARNING: the pose stream reset its numbering and stayed untrusted: the robot stood stopped"
         );

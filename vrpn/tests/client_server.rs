@@ -57,6 +57,12 @@ fn spawn(faults: Vec<(usize, Fault)>, sends: usize) -> (u16, JoinHandle<u64>) {
     (rx.recv().unwrap(), handle)
 }
 
+/// How long a test waits at most for the server to finish its sends and close: a guard against
+/// a hang, past the server's own give-up (20 s), never a bound a working pair must meet (a
+/// machine that stalls the server's thread only makes the sends take longer, and the tests
+/// wait for the connection's end, not for a time).
+const HANG_GUARD: Duration = Duration::from_secs(30);
+
 fn connect(port: u16, tcp_only: bool) -> Connection {
     let s = Server { host: "127.0.0.1".into(), port, tcp_only };
     Connection::open(&s, &["Robot".into()], Duration::from_secs(5), clock, &AtomicBool::new(false))
@@ -85,7 +91,7 @@ fn every_report_arrives_intact(tcp_only: bool) {
     let (port, server) = spawn(vec![], 300);
     let mut c = connect(port, tcp_only);
     assert_eq!(c.has_udp(), !tcp_only);
-    let (events, lost) = drain(&mut c, Instant::now() + Duration::from_secs(3));
+    let (events, lost) = drain(&mut c, Instant::now() + HANG_GUARD);
     assert!(matches!(lost, Some(Lost::Closed)), "the server's end, nothing before: {lost:?}");
     let xs: Vec<f64> = events.iter().filter_map(robot_x).collect();
     // The client connected before the first send: all 300, in order, bit for bit.
@@ -98,8 +104,12 @@ fn every_report_arrives_intact(tcp_only: bool) {
     assert_eq!(first.report, Report::Pose(PosQuat { sensor: 0, pos: [0.0, 2.0, 0.1], quat: yaw_q }));
     assert_eq!(events.iter().filter(|e| matches!(e.report, Report::Velocity(_))).count(), 300);
     assert!(events.iter().all(|e| e.tracker == 0));
-    // Reports sent before the client's UDP description arrived went over TCP; the rest by UDP.
-    assert!(events.iter().skip(20).all(|e| e.udp != tcp_only));
+    // Reports sent before the client's UDP description arrived went over TCP (how many depends
+    // on how the two threads were scheduled); from the first over UDP on, all went by UDP.
+    match events.iter().position(|e| e.udp) {
+        Some(first) => assert!(!tcp_only && events[first..].iter().all(|e| e.udp), "back to TCP"),
+        None => assert!(tcp_only, "no report over UDP"),
+    }
     assert_eq!(events[2].server_time_ns, 3_030_000, "the server's time stamp of send 1");
     let k = c.counters();
     // Per send and body: a decoy sender's report and an unknown type; and the obstacle nobody
@@ -122,7 +132,7 @@ fn default_mode_connects_back_and_reports_over_udp() {
 fn a_truncated_datagram_is_counted_and_the_stream_goes_on() {
     let (port, server) = spawn(vec![(50, Fault::TruncatedDatagram)], 100);
     let mut c = connect(port, false);
-    let (events, lost) = drain(&mut c, Instant::now() + Duration::from_secs(2));
+    let (events, lost) = drain(&mut c, Instant::now() + HANG_GUARD);
     assert!(matches!(lost, Some(Lost::Closed)), "the server's end, nothing before: {lost:?}");
     assert_eq!(c.counters().truncated, 1);
     // The cut removed the datagram's last message (the obstacle's pose), not the robot's.
@@ -134,7 +144,7 @@ fn a_truncated_datagram_is_counted_and_the_stream_goes_on() {
 fn an_oversized_message_is_skipped_and_the_stream_goes_on() {
     let (port, server) = spawn(vec![(50, Fault::Oversized)], 100);
     let mut c = connect(port, true);
-    let (events, lost) = drain(&mut c, Instant::now() + Duration::from_secs(2));
+    let (events, lost) = drain(&mut c, Instant::now() + HANG_GUARD);
     assert!(matches!(lost, Some(Lost::Closed)), "the server's end, nothing before: {lost:?}");
     assert_eq!(c.counters().oversized, 1);
     assert_eq!(events.iter().filter_map(robot_x).count(), 100);
@@ -145,7 +155,7 @@ fn an_oversized_message_is_skipped_and_the_stream_goes_on() {
 fn garbage_on_the_stream_ends_the_connection() {
     let (port, server) = spawn(vec![(20, Fault::Garbage)], 40);
     let mut c = connect(port, true);
-    let (events, lost) = drain(&mut c, Instant::now() + Duration::from_secs(2));
+    let (events, lost) = drain(&mut c, Instant::now() + HANG_GUARD);
     assert!(matches!(lost, Some(Lost::Garbage(_))), "{lost:?}");
     assert_eq!(events.iter().filter_map(robot_x).count(), 20);
     server.join().unwrap();
@@ -156,7 +166,7 @@ fn a_disconnect_message_and_a_closed_socket_end_the_connection() {
     for (fault, tcp_only) in [(Fault::Disconnect, true), (Fault::Close, false)] {
         let (port, server) = spawn(vec![(10, fault)], 30);
         let mut c = connect(port, tcp_only);
-        let (events, lost) = drain(&mut c, Instant::now() + Duration::from_secs(2));
+        let (events, lost) = drain(&mut c, Instant::now() + HANG_GUARD);
         match fault {
             Fault::Disconnect => assert!(matches!(lost, Some(Lost::Disconnect)), "{lost:?}"),
             _ => assert!(matches!(lost, Some(Lost::Closed)), "{lost:?}"),
@@ -173,7 +183,7 @@ fn a_server_that_stops_mid_message_never_holds_a_poll_past_its_timeout() {
     let mut c = connect(port, true);
     let mut events = Vec::new();
     let mut longest = Duration::ZERO;
-    let until = Instant::now() + Duration::from_secs(2);
+    let until = Instant::now() + HANG_GUARD;
     while Instant::now() < until {
         let t = Instant::now();
         let polled = c.poll(Duration::from_millis(10), |batch| events.extend_from_slice(batch));
@@ -230,7 +240,7 @@ fn datagrams_from_another_address_are_dropped() {
     let mut c = connect(port, false);
     let mut events = Vec::new();
     let mut foreign_sent = 0;
-    let until = Instant::now() + Duration::from_secs(3);
+    let until = Instant::now() + HANG_GUARD;
     let intruder = std::net::UdpSocket::bind("127.0.0.2:0").unwrap();
     while Instant::now() < until {
         match c.poll(Duration::from_millis(5), |batch| events.extend_from_slice(batch)) {

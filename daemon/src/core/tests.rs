@@ -22,6 +22,8 @@ struct Script {
     poses: VecDeque<MocapPose>,
     feedback: VecDeque<ActuatorFeedback>,
     bodies: VecDeque<BodiesFrame>,
+    /// Times the core asked for a bodies frame.
+    bodies_asked: u64,
     published: Vec<TorqueCommand>,
     events: Vec<Telemetry>,
     /// Added to the clock after each control step: its compute time.
@@ -39,6 +41,7 @@ impl DaemonIo for Script {
         self.feedback.pop_front().map(|f| (f, self.now))
     }
     fn next_bodies(&mut self) -> Option<(BodiesFrame, u64)> {
+        self.bodies_asked += 1;
         self.bodies.pop_front().map(|f| (f, self.now))
     }
     fn publish(&mut self, cmd: &TorqueCommand) {

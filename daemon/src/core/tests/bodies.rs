@@ -2,18 +2,25 @@
 //! reaction exact in the scripted shell's time.
 
 use super::*;
+use crate::events::BodyTally;
 use controller::ActiveRegion;
 use ipc_types::messages::{BodiesFrame, BodySample};
 use scenario::{BodyClass, Motion, SimulatedBody};
 
-/// The robot's rig with one declared person, in the `safe` mode (the filter that uses bodies).
-fn rig() -> Rig {
+/// The robot's rig with `n` declared people, in the `safe` mode (the filter that uses bodies).
+fn rig_with(n: usize) -> Rig {
     let mut s = scenario();
-    s.bodies.simulated.push(SimulatedBody {
-        class: BodyClass::Person,
-        motion: Motion::ConstantVelocity { start_m: [4.0, 4.0], velocity_mps: [0.0, 0.0] },
-    });
+    for _ in 0..n {
+        s.bodies.simulated.push(SimulatedBody {
+            class: BodyClass::Person,
+            motion: Motion::ConstantVelocity { start_m: [4.0, 4.0], velocity_mps: [0.0, 0.0] },
+        });
+    }
     Rig::of(s, ControllerKind::Safe)
+}
+
+fn rig() -> Rig {
+    rig_with(1)
 }
 
 /// The person's id: the one after the robot's.
@@ -69,6 +76,57 @@ fn the_robot_stays_stopped_until_every_declared_body_has_been_seen() {
 }
 
 #[test]
+fn a_body_reported_but_not_tracked_is_not_seen() {
+    let mut r = rig();
+    let mut f = frame(person(), [4.0, 4.0], r.io.now);
+    f.bodies[0].quality = 0;
+    r.io.bodies.push_back(f);
+    for _ in 0..40 {
+        assert_eq!(stop_reason(&r.tick(false)), Some(StopReason::WaitingForBodies));
+    }
+    assert_eq!(r.safety().body_tally(), BodyTally::default(), "an untracked report was taken or refused");
+}
+
+#[test]
+fn one_body_seen_of_two_declared_keeps_the_robot_stopped() {
+    let mut r = rig_with(2);
+    r.io.bodies.push_back(frame(person(), [4.0, 4.0], r.io.now));
+    for _ in 0..40 {
+        assert_eq!(stop_reason(&r.tick(false)), Some(StopReason::WaitingForBodies));
+    }
+    r.io.bodies.push_back(frame(person() + 1, [-4.0, 4.0], r.io.now));
+    assert_eq!(resumed(r).safety().body_tally().bodies_accepted, 2);
+}
+
+#[test]
+fn a_fault_while_waiting_for_a_body_is_the_reason() {
+    let mut r = rig();
+    assert_eq!(stop_reason(&r.tick(false)), Some(StopReason::WaitingForBodies));
+    // Poses go on, the feedback stops: once it is stale, that is what the STOP says.
+    let last_feedback = r.io.now;
+    let max_age = (scenario().daemon.feedback_max_age_ms * 1e6) as u64;
+    loop {
+        r.io.now += FRAME;
+        let reason = stop_reason(&r.pose_only(false));
+        if r.io.now <= last_feedback + max_age {
+            assert_eq!(reason, Some(StopReason::WaitingForBodies));
+        } else {
+            assert_eq!(reason, Some(StopReason::FeedbackStale));
+            break;
+        }
+    }
+    // Feedback again: the body is the reason once more.
+    assert_eq!(stop_reason(&r.tick(false)), Some(StopReason::WaitingForBodies));
+}
+
+#[test]
+fn without_declared_bodies_the_core_never_asks_for_them() {
+    let mut r = resumed(Rig::of(scenario(), ControllerKind::Safe));
+    assert!(r.acting());
+    assert_eq!(r.io.bodies_asked, 0);
+}
+
+#[test]
 fn a_frame_of_a_wrong_layout_or_count_is_refused_whole() {
     let mut r = rig();
     let good = frame(person(), [4.0, 4.0], r.io.now);
@@ -97,9 +155,10 @@ fn a_measurement_not_finite_from_the_future_not_newer_or_undeclared_is_refused()
         Some(StopReason::WaitingForBodies),
         "a refused one was taken"
     );
-    // The tolerance itself is allowed; after it, the same stamp again is not newer.
-    r.io.bodies
-        .extend([frame(person(), [4.0, 4.0], now + tolerance), frame(person(), [4.0, 4.0], now + tolerance)]);
+    // Exactly the tolerance after its receipt (at the next frame) is allowed; the same stamp
+    // again is not newer.
+    let limit = now + FRAME + tolerance;
+    r.io.bodies.extend([frame(person(), [4.0, 4.0], limit), frame(person(), [4.0, 4.0], limit)]);
     r.tick(false);
     let p = Some(person());
     assert_eq!(
@@ -118,6 +177,8 @@ fn a_measurement_not_finite_from_the_future_not_newer_or_undeclared_is_refused()
 #[test]
 fn a_body_faster_than_its_class_is_counted_and_the_robot_brakes() {
     let mut r = seen_and_tracking();
+    let before = r.tick(false);
+    assert_ne!(before.last().map(|c| c.region), Some(ActiveRegion::Backup.code()), "braking already");
     // 1 m in one frame: far beyond 1.6 m/s plus twice the error bound.
     r.io.now += FRAME;
     r.io.bodies.push_back(frame(person(), [3.0, 4.0], r.io.now));
