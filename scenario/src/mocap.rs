@@ -175,6 +175,14 @@ impl Vrpn {
             require(!clash, s, &format!("{key}.body_id"), || {
                 format!("{} is already used (by mocap.body_id or another body)", b.body_id)
             })?;
+            // The bridge gives each (tracker, sensor) one role: a second one would never be
+            // matched, and the daemon would wait for that body forever.
+            let same = |t: &str, n: i32| t == b.tracker && n == b.sensor;
+            let taken = same(&self.tracker, self.sensor)
+                || self.others[..i].iter().any(|o| same(&o.tracker, o.sensor));
+            require(!taken, s, &format!("{key}.tracker"), || {
+                format!("{} sensor {} is already tracked (as the robot or another body)", b.tracker, b.sensor)
+            })?;
         }
         duration(s, "connect_timeout_ms", self.connect_timeout_ms, 1e6)?;
         require(self.connect_timeout_ms <= 60_000.0, s, "connect_timeout_ms", || {

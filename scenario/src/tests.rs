@@ -355,6 +355,19 @@ fn body_class_limits_are_validated() {
 }
 
 #[test]
+fn a_vrpn_body_on_a_tracker_already_tracked_is_refused() {
+    let body =
+        |id: u32| format!("\n[[mocap.vrpn.others]]\ntracker = \"Box\"\nbody_id = {id}\nclass = \"object\"\n");
+    let text = format!("{VRPN}{}{}", body(2), body(3));
+    assert_refused(&text, "mocap.vrpn.others[1].tracker", "Box sensor 0 is already tracked");
+    let text = format!("{VRPN}{}", body(2).replace("\"Box\"", "\"Robot\""));
+    assert_refused(&text, "mocap.vrpn.others[0].tracker", "already tracked");
+    // Another sensor of the same tracker is another body.
+    parse(&format!("{VRPN}{}{}", body(2), body(3).replace("body_id = 3", "body_id = 3\nsensor = 1")))
+        .unwrap();
+}
+
+#[test]
 fn a_vrpn_body_must_name_its_class() {
     let text = format!("{VRPN}\n[[mocap.vrpn.others]]\ntracker = \"Box\"\nbody_id = 2\n");
     let message = parse(&text).unwrap_err().to_string();
