@@ -4,7 +4,8 @@
 use std::collections::VecDeque;
 
 use super::*;
-use crate::events::Telemetry;
+use crate::events::{Input, Taken, Telemetry};
+use crate::runtime::{bodies_id, feedback_id, pose_id};
 use ipc_types::messages::{ActuatorFeedback, CommandMode, Message, StopReason, quality};
 
 const FRAME: u64 = 3_030_303;
@@ -28,21 +29,44 @@ struct Script {
     events: Vec<Telemetry>,
     /// Added to the clock after each control step: its compute time.
     step_ns: u64,
+    /// What the core was given, as the real shell journals it, and the samples by their names:
+    /// what a replay needs.
+    journal: Vec<Input>,
+    given: crate::journal::Recorded,
 }
 
 impl DaemonIo for Script {
     fn now_ns(&mut self) -> u64 {
+        self.journal.push(Input::Clock(self.now));
         self.now
     }
     fn next_pose(&mut self) -> Option<(MocapPose, u64)> {
-        self.poses.pop_front().map(|p| (p, self.now))
+        let p = self.poses.pop_front();
+        let taken = p.map(|p| Taken { id: pose_id(&p), at_ns: self.now });
+        self.journal.push(Input::Pose(taken));
+        p.map(|p| {
+            self.given.poses.insert(pose_id(&p), p);
+            (p, self.now)
+        })
     }
     fn next_feedback(&mut self) -> Option<(ActuatorFeedback, u64)> {
-        self.feedback.pop_front().map(|f| (f, self.now))
+        let f = self.feedback.pop_front();
+        let taken = f.map(|f| Taken { id: feedback_id(&f), at_ns: self.now });
+        self.journal.push(Input::Feedback(taken));
+        f.map(|f| {
+            self.given.feedback.insert(feedback_id(&f), f);
+            (f, self.now)
+        })
     }
     fn next_bodies(&mut self) -> Option<(BodiesFrame, u64)> {
         self.bodies_asked += 1;
-        self.bodies.pop_front().map(|f| (f, self.now))
+        let b = self.bodies.pop_front();
+        let taken = b.map(|b| Taken { id: bodies_id(&b), at_ns: self.now });
+        self.journal.push(Input::Bodies(taken));
+        b.map(|b| {
+            self.given.bodies.insert(bodies_id(&b), b);
+            (b, self.now)
+        })
     }
     fn publish(&mut self, cmd: &TorqueCommand) {
         self.published.push(*cmd);
@@ -62,6 +86,7 @@ struct Rig {
     core: DaemonCore,
     io: Script,
     frame: u64,
+    scenario: scenario::Scenario,
 }
 
 impl Rig {
@@ -74,7 +99,12 @@ impl Rig {
     }
 
     fn of(s: scenario::Scenario, kind: ControllerKind) -> Self {
-        Self { core: DaemonCore::new(&s, kind), io: Script { now: T0, ..Default::default() }, frame: 0 }
+        Self {
+            core: DaemonCore::new(&s, kind),
+            io: Script { now: T0, ..Default::default() },
+            frame: 0,
+            scenario: s,
+        }
     }
 
     fn safety(&self) -> &SafetyLoop {
@@ -126,6 +156,7 @@ impl Rig {
     fn wake_up(&mut self, poses: &[MocapPose]) -> Vec<TorqueCommand> {
         self.io.poses.extend(poses.iter().copied());
         let before = self.io.published.len();
+        self.io.journal.push(Input::Wake);
         self.core.wake(&mut self.io);
         self.io.published[before..].to_vec()
     }

@@ -218,6 +218,31 @@ fn a_body_unseen_past_its_class_limit_is_lost_at_that_instant_and_never_dropped(
 }
 
 #[test]
+fn a_run_with_bodies_replays_from_its_journal_bit_for_bit() {
+    let mut r = rig();
+    let person = person();
+    // A person walking at 1 m/s, then jumping (a breach), every frame numbered.
+    for k in 0..120u64 {
+        let mut f = frame(person, [4.0 - 0.003 * k as f64, 4.0], r.io.now);
+        if k >= 100 {
+            f.bodies[0].x -= 1.0;
+        }
+        f.frame = k + 1;
+        r.io.bodies.push_back(f);
+        r.tick(false);
+    }
+    assert_eq!(r.safety().body_tally().body_breaches, 1, "the run has no breach to replay");
+    let (journal, given) = (std::mem::take(&mut r.io.journal), std::mem::take(&mut r.io.given));
+    assert!(journal.iter().any(|i| matches!(i, Input::Bodies(Some(_)))));
+    let replayed = crate::journal::replay(&r.scenario, ControllerKind::Safe, &journal, &given).unwrap();
+    assert_eq!(format!("{replayed:?}"), format!("{:?}", r.io.published), "not the same commands");
+    // Without its bodies frames the recording does not replay: they were used.
+    let without = crate::journal::Recorded { bodies: Default::default(), ..given };
+    let e = crate::journal::replay(&r.scenario, ControllerKind::Safe, &journal, &without).unwrap_err();
+    assert!(e.to_string().contains("a bodies frame"), "{e}");
+}
+
+#[test]
 fn the_snapshot_carries_the_bodies_counts() {
     let mut r = seen_and_tracking();
     r.silence(1_000_000_000);
