@@ -31,29 +31,39 @@ fn reports(n: usize) -> Vec<BodyReport> {
     let q = [0.0, 0.0, (yaw / 2.0).sin(), (yaw / 2.0).cos()];
     let robot = PosQuat { sensor: 0, pos: [n as f64 * 1e-3, 0.5, 0.0], quat: q };
     // Standing still, with a measurement's noise (an exact repeat would read as a frozen server).
-    let obstacle =
-        PosQuat { sensor: 0, pos: [-1.0 + (n % 7) as f64 * 1e-6, 2.0, 0.0], quat: [0.0, 0.0, 0.0, 1.0] };
+    let noise = (n % 7) as f64 * 1e-6;
+    let obstacle = PosQuat { sensor: 0, pos: [-1.0 + noise, 2.0, 0.0], quat: [0.0, 0.0, 0.0, 1.0] };
+    let person = PosQuat { sensor: 0, pos: [1.0 + noise, -2.0, 0.0], quat: [0.0, 0.0, 0.0, 1.0] };
     vec![
         BodyReport { body: 0, pose: robot, velocity: None },
         BodyReport { body: 1, pose: obstacle, velocity: None },
+        BodyReport { body: 2, pose: person, velocity: None },
     ]
 }
 
 #[test]
 fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     let namespace = format!("t{}-vrpn-source", std::process::id());
-    let mut server = TestServer::bind("127.0.0.1", 0, &["Robot", "Obstacle"]).unwrap();
+    let mut server = TestServer::bind("127.0.0.1", 0, &["Robot", "Obstacle", "Person"]).unwrap();
     let port = server.port();
     let config = Mocap {
         source: MocapSource::Vrpn,
         vrpn: Vrpn {
             server: format!("127.0.0.1:{port}"),
-            others: vec![TrackedBody {
-                tracker: "Obstacle".into(),
-                sensor: 0,
-                body_id: 7,
-                class: scenario::BodyClass::Object,
-            }],
+            others: vec![
+                TrackedBody {
+                    tracker: "Obstacle".into(),
+                    sensor: 0,
+                    body_id: 7,
+                    class: scenario::BodyClass::Object,
+                },
+                TrackedBody {
+                    tracker: "Person".into(),
+                    sensor: 0,
+                    body_id: 8,
+                    class: scenario::BodyClass::Person,
+                },
+            ],
             reconnect_min_ms: 20.0, // below the daemon's deadline: allowed here, no daemon runs
             silence_reconnect_ms: 300.0,
             ..Default::default()
@@ -93,21 +103,25 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
         })
     };
     let bridge = spawn_bridge(&config, &namespace, &stop);
-    let (mut got, mut others, mut frames) = (Vec::new(), 0, 0);
+    let (mut got, mut others, mut frames, mut both) = (Vec::new(), 0, 0, 0);
     let until = Instant::now() + Duration::from_secs(30);
     while sent.load(Ordering::Relaxed) < 600 && Instant::now() < until {
         while let Some(p) = poses.receive().unwrap() {
             got.push(p);
         }
         while let Some(f) = bodies.receive().unwrap() {
-            // One body per read: one sample per frame, the frames numbered within the stream.
-            assert_eq!(f.count, 1, "{f:?}");
-            let b = f.bodies[0];
-            assert_eq!((b.body_id, b.y, b.quality), (7, 2.0, quality::VALID));
-            assert!((b.x + 1.0).abs() < 1e-5, "{b:?}");
-            assert!(b.capture_time_ns <= f.publish_time_ns && f.frame >= 1, "{f:?}");
+            // Each body at most once per frame (a read), each where it stands, the frames
+            // numbered within the stream.
+            let ids: Vec<u32> = f.samples().iter().map(|b| b.body_id).collect();
+            assert!(matches!(ids[..], [7] | [8] | [7, 8]), "{f:?}");
+            for b in f.samples() {
+                let (x, y) = if b.body_id == 7 { (-1.0, 2.0) } else { (1.0, -2.0) };
+                assert!((b.x - x).abs() < 1e-5 && b.y == y && b.quality == quality::VALID, "{b:?}");
+                assert!(b.capture_time_ns <= f.publish_time_ns && f.frame >= 1, "{f:?}");
+            }
             others += u64::from(f.count);
             frames += 1;
+            both += u64::from(f.count == 2);
         }
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -168,7 +182,10 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     assert!(valid.len() >= 500, "{} of 600 reports", valid.len());
     // All published, and the end frame.
     assert_eq!(got.len() as u64, summary.frames_published + 1, "{summary:?}");
-    assert!(others >= 500, "{others} obstacle poses");
+    assert!(others >= 1000, "{others} poses of the other bodies");
+    // The server sends all three bodies at once: a read has both others, bar a TCP read that
+    // splits a send.
+    assert!(both >= 500, "{both} of {frames} frames carry both bodies");
     assert_eq!((summary.bodies_published, summary.bodies_frames_published), (others, frames), "{summary:?}");
     assert_eq!((summary.client.malformed, summary.frames_untracked), (0, 0), "{summary:?}");
     // Nothing of the namespace may stay in /dev/shm: the test's own node goes first.
