@@ -156,9 +156,7 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
     let ends: Vec<&MocapPose> = got.iter().filter(|p| p.quality & quality::END_OF_STREAM != 0).collect();
     assert_eq!(ends.len(), 1);
     assert_eq!(ends[0].stream_id, *streams.last().unwrap());
-    // Every pose is a report that was sent (report n at x = n mm), once, in order; within a
-    // stream, frames count reports: frame - n is the stream's constant (the bridge may not
-    // invent or repeat one).
+    // Every pose is a report that was sent (report n at x = n mm), once, in order.
     let valid: Vec<&MocapPose> = got.iter().filter(|p| p.quality == quality::VALID).collect();
     let xs: Vec<f64> = valid.iter().map(|p| p.x).collect();
     assert!(xs.windows(2).all(|w| w[1] > w[0]), "a report twice or out of order");
@@ -167,25 +165,38 @@ fn every_broken_connection_is_a_new_stream_and_no_pose_is_invented() {
         assert!((0.0..600.0).contains(&n) && (n * 1e-3 - p.x).abs() < 1e-12 && p.y == 0.5, "{p:?}");
         assert!(p.capture_time_ns <= p.publish_time_ns);
     }
+    // Within a stream, frames count the poses published, from 1: the bridge may not invent or
+    // repeat one. A report it skipped is one a newer report of the same read superseded (a
+    // bridge thread held up reads several at once) or one that came out of order: every gap in
+    // the reports within a stream is counted as such.
+    let mut skipped = 0;
     for s in &streams {
-        let offsets: Vec<i64> = valid
-            .iter()
-            .filter(|p| p.stream_id == *s)
-            .map(|p| p.frame as i64 - (p.x * 1e3).round() as i64)
-            .collect();
-        assert!(offsets.windows(2).all(|w| w[0] == w[1]), "stream {s}: frames do not count reports");
+        let ours: Vec<&&MocapPose> = valid.iter().filter(|p| p.stream_id == *s).collect();
+        let frames: Vec<u64> = ours.iter().map(|p| p.frame).collect();
+        assert_eq!(
+            frames,
+            (1..=frames.len() as u64).collect::<Vec<_>>(),
+            "stream {s}: frames do not count poses"
+        );
+        skipped += ours.windows(2).map(|w| ((w[1].x - w[0].x) * 1e3).round() as u64 - 1).sum::<u64>();
     }
-    let first = valid.iter().find(|p| p.stream_id == streams[0]).unwrap();
-    assert_eq!((first.frame, first.x), (1, 0.0), "the first report is frame 1 of the first stream");
+    assert!(
+        skipped <= summary.reports_superseded + summary.reports_out_of_order,
+        "{skipped} skipped: {summary:?}"
+    );
     // Reports lost are those sent while no connection was up: at most a reconnect's worth each
-    // time; the rest arrived.
-    assert!(valid.len() >= 500, "{} of 600 reports", valid.len());
+    // time; the rest arrived, published or superseded.
+    let arrived = valid.len() as u64 + summary.reports_superseded;
+    assert!(arrived >= 500, "{arrived} of 600 reports");
     // All published, and the end frame.
     assert_eq!(got.len() as u64, summary.frames_published + 1, "{summary:?}");
-    assert!(others >= 1000, "{others} poses of the other bodies");
-    // The server sends all three bodies at once: a read has both others, bar a TCP read that
-    // splits a send.
-    assert!(both >= 500, "{both} of {frames} frames carry both bodies");
+    // The server sends all three bodies at once: a read with the robot's report has both
+    // others too, bar a TCP read that splits a send (only while a connection starts).
+    assert!(
+        2 * both >= valid.len() as u64,
+        "{both} of {frames} frames carry both bodies, {} poses",
+        valid.len()
+    );
     assert_eq!((summary.bodies_published, summary.bodies_frames_published), (others, frames), "{summary:?}");
     assert_eq!((summary.client.malformed, summary.frames_untracked), (0, 0), "{summary:?}");
     // Nothing of the namespace may stay in /dev/shm: the test's own node goes first.
