@@ -227,7 +227,7 @@ impl Filter {
                 state = next;
                 // A brake may start at any node: the next pose captured late, a STOP, the
                 // plant's watchdog.
-                lowest.merge(self.brake_clearance(&state, h, tau, moving(&state)), 0.0);
+                lowest.merge(self.brake_clearance(&state, h, tau, moving(&state), lowest.clearance), 0.0);
             }
             lowest.merge(chords, chord_gap(h, v_dot, fastest, fastest_turn));
             if part == 0 {
@@ -251,27 +251,45 @@ impl Filter {
     /// A body's disc is grown to `tau` (the node's time after the pose's capture) plus the
     /// brake's time to rest: it holds every time the robot is on the arc. `moving`: bodies
     /// count.
-    fn brake_clearance(&self, s: &State, h: f64, tau: f64, moving: bool) -> Lowest {
+    ///
+    /// `lowest`: the least clearance the candidate's check has found so far. A body whose
+    /// clearance is certainly above it and above what a body must keep changes neither the
+    /// check's least clearance (nor what sets it) nor whether the bodies' is kept: its exact
+    /// distance to the arc (the costly part) is not computed. The arc lies within its length of
+    /// its start, so the distance from the start less that length bounds it from below.
+    fn brake_clearance(&self, s: &State, h: f64, tau: f64, moving: bool, lowest: f64) -> Lowest {
         let arc = BrakeArc::new(&self.robot, s, self.limit, self.hold);
         let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
         let (brake_v_dot, _) = accelerations_from_torques(&self.robot, brake);
         let allowance = 2.0 * chord_gap(h, brake_v_dot, s.v.abs(), s.omega.abs());
-        let obstacles = self
-            .discs()
-            .iter()
-            .enumerate()
-            .map(|(i, d)| (arc.distance_to(d.centre) - d.radius - allowance, Nearest::Obstacle(i)));
+        let mut out = Lowest::of(
+            self.discs()
+                .iter()
+                .enumerate()
+                .map(|(i, d)| (arc.distance_to(d.centre) - d.radius - allowance, Nearest::Obstacle(i))),
+        );
         let checked = if moving { self.bodies() } else { &[] };
-        // The time to rest only where a body needs it: no cost without bodies.
-        let at_rest = if checked.is_empty() {
-            0.0
-        } else {
-            tau + self.rest.time_to_rest(&self.robot, s.v, s.omega, self.limit, self.hold)
-        };
-        let bodies = checked.iter().enumerate().map(|(i, r)| {
-            (arc.distance_to(r.centre) - r.grown(at_rest) - r.extra_margin - allowance, Nearest::Body(i))
+        if checked.is_empty() {
+            // The time to rest only where a body needs it: no cost without bodies.
+            return out;
+        }
+        let at_rest = tau + self.rest.time_to_rest(&self.robot, s.v, s.omega, self.limit, self.hold);
+        // Rounding in the bound stays far below this.
+        let matters = lowest.min(out.clearance).max(self.keeps()) + ROUNDING_M;
+        let bodies = checked.iter().enumerate().filter_map(|(i, r)| {
+            let from_start = (s.x - r.centre[0]).hypot(s.y - r.centre[1]) - arc.length();
+            let certainly_above = from_start - r.grown(at_rest) - r.extra_margin - allowance > matters;
+            (!certainly_above).then(|| {
+                (arc.distance_to(r.centre) - r.grown(at_rest) - r.extra_margin - allowance, Nearest::Body(i))
+            })
         });
-        Lowest::of(obstacles.chain(bodies))
+        out.merge(Lowest::of(bodies), 0.0);
+        out
+    }
+
+    /// What every candidate keeps from a body: the whole margin (see [`Filter::filter`]).
+    fn keeps(&self) -> f64 {
+        self.margin - ROUNDING_M
     }
 
     /// What a candidate must keep: the margin, or, if the robot was pushed inside it (a
@@ -306,7 +324,7 @@ impl Filter {
         // From a body every candidate keeps the whole margin: a guarantee that followed the
         // noise of each new measurement down (as `required` may) would let the robot move in
         // closer than the class's margin.
-        let keeps = self.margin - ROUNDING_M;
+        let keeps = self.keeps();
         let safe =
             |p: &Prediction| p.obstacles_clearance >= required && p.bodies_clearance >= keeps && !p.too_fast;
         let brake = brake_torques(&self.robot, s.v, s.omega, self.limit, self.hold);
