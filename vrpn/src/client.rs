@@ -211,6 +211,9 @@ pub struct Connection {
 /// Reads per socket in one [`Connection::poll`]: a server that floods cannot keep a poll from
 /// returning.
 const READS_PER_POLL: usize = 32;
+/// At the end of a connection, the UDP socket is read this many times [`READS_PER_POLL`] more:
+/// 2048 datagrams, more than its receive buffer holds.
+const UDP_DRAINS_AT_END: usize = 64;
 const BATCH: usize = 256;
 
 fn expired(
@@ -397,14 +400,23 @@ impl Connection {
         let mut pfds = fds.map(|fd| libc::pollfd { fd: fd.unwrap_or(-1), events: libc::POLLIN, revents: 0 });
         poll(&mut pfds, timeout)?;
         // TCP first: the names a UDP report needs were described on TCP before it was sent.
-        let mut reports = 0;
-        if pfds[0].revents != 0 {
-            reports += self.read_tcp(&mut on_read)?;
+        let tcp = if pfds[0].revents != 0 { self.read_tcp(&mut on_read) } else { Ok(0) };
+        if tcp.is_err() {
+            // Datagrams that came before the TCP stream ended (a client held up reads both at
+            // once) are the server's reports too: handed out before the end is reported, up
+            // to what a socket's buffer holds (a server that floods still cannot hold the
+            // poll).
+            let mut udp = 0;
+            for _ in 0..UDP_DRAINS_AT_END {
+                match self.read_udp(&mut on_read)? {
+                    0 => break,
+                    n => udp += n,
+                }
+            }
+            return tcp.map(|t| t + udp);
         }
-        if pfds[1].revents != 0 {
-            reports += self.read_udp(&mut on_read)?;
-        }
-        Ok(reports)
+        let udp = if pfds[1].revents != 0 { self.read_udp(&mut on_read)? } else { 0 };
+        Ok(tcp? + udp)
     }
 
     /// Hands the batch out and empties it.
@@ -428,25 +440,32 @@ impl Connection {
                 Err(e) => return Err(e.into()),
             }
             let received_ns = (self.clock)();
-            loop {
+            let read = loop {
                 let message = match self.stream.next_message() {
                     Ok(Some(m)) => m,
-                    Ok(None) => break,
+                    Ok(None) => break Ok(()),
                     Err(e) if e.recoverable() => {
                         self.counters.oversized += 1;
                         continue;
                     }
-                    Err(e) => return Err(e.into()),
+                    Err(e) => break Err(e.into()),
                 };
                 let (c, names, trackers) = (&mut self.counters, &mut self.names, &self.trackers);
-                if let Some(e) = handle(c, names, trackers, &message, received_ns, false)? {
-                    if self.batch.len() == BATCH {
-                        reports += self.flush(on_read);
+                match handle(c, names, trackers, &message, received_ns, false) {
+                    Ok(Some(e)) => {
+                        if self.batch.len() == BATCH {
+                            reports += self.flush(on_read);
+                        }
+                        self.batch.push(e);
                     }
-                    self.batch.push(e);
+                    Ok(None) => {}
+                    Err(lost) => break Err(lost),
                 }
-            }
+            };
+            // The reports before a message that ends the connection (garbage, a disconnect)
+            // are the server's: handed out first.
             reports += self.flush(on_read);
+            read?;
         }
         Ok(reports)
     }

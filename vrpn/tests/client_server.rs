@@ -177,6 +177,26 @@ fn a_disconnect_message_and_a_closed_socket_end_the_connection() {
     }
 }
 
+/// A client held up (a machine stall) reads what piled up at once: the reports before the end of
+/// the connection in the same read are handed out, over TCP and over UDP.
+#[test]
+fn a_client_held_up_gets_every_report_before_the_end() {
+    for (fault, tcp_only, sends) in
+        [(Some(Fault::Garbage), true, 40), (Some(Fault::Disconnect), true, 40), (None, false, 100)]
+    {
+        // The fault (if any) after 20 reports; without one, the server closes after its sends.
+        let faults = fault.map(|f| vec![(20, f)]).unwrap_or_default();
+        let (port, server) = spawn(faults, sends);
+        let mut c = connect(port, tcp_only);
+        // Everything the server will send is waiting before the first poll.
+        server.join().unwrap();
+        let (events, lost) = drain(&mut c, Instant::now() + HANG_GUARD);
+        assert!(lost.is_some(), "{fault:?}: the connection did not end");
+        let expected = if fault.is_some() { 20 } else { sends };
+        assert_eq!(events.iter().filter_map(robot_x).count(), expected, "{fault:?} {lost:?}");
+    }
+}
+
 #[test]
 fn a_server_that_stops_mid_message_never_holds_a_poll_past_its_timeout() {
     let (port, server) = spawn(vec![(10, Fault::StallMidMessage(Duration::from_millis(500)))], 20);

@@ -139,8 +139,10 @@ fn a_vrpn_server_that_dies_and_returns_stops_then_resumes_the_robot() {
             || c.pose_capture_time_ns > returned),
         "TRACK on no pose while the server was down"
     );
+    // Captured after the server's return: a bridge held up may still publish the dead server's
+    // last reports after `returned`, and those are the old stream's.
     let after: Vec<&MocapPose> =
-        rec.poses.iter().map(|(_, p)| p).filter(|p| p.publish_time_ns > returned).collect();
+        rec.poses.iter().map(|(_, p)| p).filter(|p| p.capture_time_ns > returned).collect();
     assert_ne!(after[0].stream_id, last.stream_id, "a reconnection must be a new stream");
     assert_eq!(report(&h.dir, "mocap.json")["connections"], 2);
     h.clean_dead_nodes();
