@@ -16,7 +16,6 @@ const PAUSE: Duration = Duration::from_millis(300);
 
 /// A run with its recorder, the robot driven before anything happens to it.
 struct Run {
-    h: Harness,
     s: Scenario,
     path: std::path::PathBuf,
     sys: System,
@@ -26,6 +25,9 @@ struct Run {
     seen: Vec<TorqueCommand>,
     /// The run directory of each of the daemon's lives.
     daemon_dirs: Vec<std::path::PathBuf>,
+    /// Last: dropped (its namespace cleaned) after the processes and ports above, also when a
+    /// test fails half-way.
+    h: Harness,
 }
 
 impl Run {
