@@ -125,6 +125,10 @@ pub fn run(run_dir: &Path, scenario: &Path, exits: &[String]) -> anyhow::Result<
         "backup_infeasible": daemon["backup_infeasible"],
         "feedback_rejected": daemon["feedback_rejected"],
         "daemon_final_stop_reason": daemon["final_stop_reason"],
+        // The other tracked bodies, as the daemon counted them (`docs/bodies.md`).
+        "bodies": daemon.as_object().map(|d| {
+            d.iter().filter(|(k, _)| k.starts_with("bod")).map(|(k, v)| (k.clone(), v.clone())).collect::<serde_json::Map<_, _>>()
+        }),
         "realtime": {
             "daemon": read(run_dir, "realtime-daemon.json"),
             "plant-sim": read(run_dir, "realtime-plant-sim.json"),
