@@ -35,6 +35,25 @@ struct Script {
     given: crate::journal::Recorded,
 }
 
+impl Script {
+    /// A sample handed to the core now (or none left): journalled as the real shell does, and
+    /// kept by its name for a replay.
+    fn taken<T: Copy>(
+        &mut self,
+        sample: Option<T>,
+        id: fn(&T) -> crate::events::SampleId,
+        input: fn(Option<Taken>) -> Input,
+        given: fn(
+            &mut crate::journal::Recorded,
+        ) -> &mut std::collections::BTreeMap<crate::events::SampleId, T>,
+    ) -> Option<(T, u64)> {
+        self.journal.push(input(sample.as_ref().map(|s| Taken { id: id(s), at_ns: self.now })));
+        let s = sample?;
+        given(&mut self.given).insert(id(&s), s);
+        Some((s, self.now))
+    }
+}
+
 impl DaemonIo for Script {
     fn now_ns(&mut self) -> u64 {
         self.journal.push(Input::Clock(self.now));
@@ -42,31 +61,16 @@ impl DaemonIo for Script {
     }
     fn next_pose(&mut self) -> Option<(MocapPose, u64)> {
         let p = self.poses.pop_front();
-        let taken = p.map(|p| Taken { id: pose_id(&p), at_ns: self.now });
-        self.journal.push(Input::Pose(taken));
-        p.map(|p| {
-            self.given.poses.insert(pose_id(&p), p);
-            (p, self.now)
-        })
+        self.taken(p, pose_id, Input::Pose, |g| &mut g.poses)
     }
     fn next_feedback(&mut self) -> Option<(ActuatorFeedback, u64)> {
         let f = self.feedback.pop_front();
-        let taken = f.map(|f| Taken { id: feedback_id(&f), at_ns: self.now });
-        self.journal.push(Input::Feedback(taken));
-        f.map(|f| {
-            self.given.feedback.insert(feedback_id(&f), f);
-            (f, self.now)
-        })
+        self.taken(f, feedback_id, Input::Feedback, |g| &mut g.feedback)
     }
     fn next_bodies(&mut self) -> Option<(BodiesFrame, u64)> {
         self.bodies_asked += 1;
         let b = self.bodies.pop_front();
-        let taken = b.map(|b| Taken { id: bodies_id(&b), at_ns: self.now });
-        self.journal.push(Input::Bodies(taken));
-        b.map(|b| {
-            self.given.bodies.insert(bodies_id(&b), b);
-            (b, self.now)
-        })
+        self.taken(b, bodies_id, Input::Bodies, |g| &mut g.bodies)
     }
     fn publish(&mut self, cmd: &TorqueCommand) {
         self.published.push(*cmd);
